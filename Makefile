@@ -1,0 +1,36 @@
+# remote_ros: the README's two commands are `make demo` and `make test`; both set up first.
+SHELL := /bin/bash
+PYTHON ?= python3.11
+VENV := .venv
+SOURCES := setup.py setup.cfg package.xml resource/remote_ros scripts/install_overlay.sh scripts/setup.bash
+
+.PHONY: setup test test-slow test-all demo lint clean
+
+setup: $(VENV)/.requirements.stamp install/.stamp
+
+$(VENV)/.requirements.stamp: requirements.lock
+	@test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/pip install --disable-pip-version-check -q -r requirements.lock
+	@touch $@
+
+install/.stamp: $(VENV)/.requirements.stamp $(SOURCES)
+	bash scripts/install_overlay.sh
+	@touch $@
+
+test: setup
+	bash scripts/run_tests.sh -m "not slow"
+
+test-slow: setup
+	bash scripts/run_tests.sh -m "slow"
+
+test-all: setup
+	bash scripts/run_tests.sh
+
+demo: setup
+	source install/setup.bash && python -m remote_ros.demo
+
+lint: setup
+	$(VENV)/bin/ruff check .
+
+clean:
+	rm -rf build install $(VENV)
