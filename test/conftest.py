@@ -1,20 +1,17 @@
 """Shared fixtures: every test gets its own ROS domain and localhost-only discovery."""
 
-import os
-import uuid
+import random
 
 import pytest
 
-
-def _domain_id_for(worker: str) -> int:
-    """A ROS_DOMAIN_ID per pytest-xdist worker and process (0..101 are valid with Fast DDS)."""
-    digits = "".join(ch for ch in worker if ch.isdigit()) or "0"
-    return 10 + (int(digits) * 7 + os.getpid()) % 90
+# Fast DDS maps a domain to UDP ports 7400 + 250 * id (+ offsets), so ids up to 232 are usable.
+_DOMAIN_IDS = range(1, 230)
 
 
 @pytest.fixture(autouse=True)
-def _isolated_ros_env(monkeypatch: pytest.MonkeyPatch) -> None:
-    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(_domain_id_for(worker)))
+def ros_domain_id(monkeypatch: pytest.MonkeyPatch) -> int:
+    """A random ROS_DOMAIN_ID per test, so parallel test runs on one machine never meet."""
+    domain_id = random.SystemRandom().choice(_DOMAIN_IDS)
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain_id))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.setenv("REMOTE_TEST_RUN", uuid.uuid4().hex[:8])
+    return domain_id
