@@ -1,0 +1,100 @@
+"""Write a Sequence-like object (remote_core.data readers, or a BagSequence) into a camera bag."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from msg_bridge.bag.topics import CAMERA_FRAME, CUSTOM_DATA_PREFIX, WORLD_FRAME
+from msg_bridge.bag.writer import BagWriter
+
+FORMAT_VERSION = "1"
+
+
+@dataclass(frozen=True)
+class BagSummary:
+    """What ``write_sequence`` wrote: the bag, frame and pose counts, bytes and seconds taken."""
+
+    path: Path
+    frames: int
+    poses: int
+    size_bytes: int
+    seconds: float
+
+    @property
+    def frames_per_second(self) -> float:
+        return self.frames / self.seconds if self.seconds > 0 else float("inf")
+
+
+def _custom_data(seq: Any, compressed: bool, image_format: str) -> dict[str, str]:
+    transport = f"compressed {image_format}" if compressed else "raw rgb8"
+    return {
+        "format_version": FORMAT_VERSION,
+        "source_format": str(getattr(seq, "source_format", "unknown")),
+        "source_path": str(getattr(seq, "source_path", "") or ""),
+        "sequence_name": str(seq.name),
+        "native_unit": str(seq.native_unit),
+        "conversion": str(getattr(seq, "conversion", "")),
+        "pose_convention": (
+            "PoseStamped = T_world_camera in metres, right-handed, camera optical frame "
+            "(z forward, x right, y down)"
+        ),
+        "camera_frame": CAMERA_FRAME,
+        "world_frame": WORLD_FRAME,
+        "image_transport": transport,
+        "frames": str(len(seq)),
+        "valid_poses": str(int(seq.valid.sum())),
+    }
+
+
+def write_sequence(
+    seq: Any,
+    out: str | Path,
+    *,
+    compressed: bool = False,
+    image_format: str = "jpeg",
+    jpeg_quality: int = 95,
+    zstd: bool = False,
+    force: bool = False,
+    progress: bool = True,
+) -> BagSummary:
+    """Convert every frame of ``seq`` into the bag ``out`` (atomically; see BagWriter).
+
+    ``seq`` needs ``name``, ``len()``, ``frame(i)``, ``stamps_ns``, ``poses``, ``valid``, ``K``
+    and ``native_unit`` (``source_format``, ``source_path`` and ``conversion`` if it has them go
+    into the bag's custom data, keys prefixed "remote."). One PoseStamped per valid pose, stamped
+    like its image. Shows a tqdm bar (frames/s) on stderr unless ``progress`` is False.
+    """
+    out = Path(out)
+    started = time.perf_counter()
+    writer = BagWriter(
+        out,
+        compressed=compressed,
+        image_format=image_format,
+        jpeg_quality=jpeg_quality,
+        zstd=zstd,
+        force=force,
+    )
+    with writer as bag, tqdm(
+        total=len(seq), unit="frame", desc=f"convert {seq.name}", disable=not progress
+    ) as bar:
+        for key, value in _custom_data(seq, compressed, image_format).items():
+            bag.set_custom_data(CUSTOM_DATA_PREFIX + key, value)
+        for index in range(len(seq)):
+            stamp = int(seq.stamps_ns[index])
+            bag.write_frame(stamp, seq.frame(index), seq.K)
+            if seq.valid[index]:
+                bag.write_pose(stamp, seq.poses[index])
+            bar.update(1)
+    size = sum(f.stat().st_size for f in out.iterdir() if f.is_file())
+    return BagSummary(
+        path=out,
+        frames=writer.frames_written,
+        poses=writer.poses_written,
+        size_bytes=size,
+        seconds=time.perf_counter() - started,
+    )

@@ -1,0 +1,193 @@
+"""sensor_msgs/Image and sensor_msgs/CompressedImage <-> HxWx3 uint8 RGB arrays.
+
+Raw encodings handled both ways: rgb8, bgr8, rgba8, bgra8, mono8 and mono16. Reading honours
+row padding (``step`` > width * bytes per pixel) and ``is_bigendian`` for mono16; mono16 is scaled
+to 8 bit by keeping the high byte (v >> 8), and writing mono16 stores gray * 257, so gray values
+survive the round trip. Grey encodings are replicated to three channels on reading; writing them
+converts RGB to luma with OpenCV's BT.601 weights. Alpha is dropped on reading and written as 255.
+
+These functions sit on the tracker's per-frame path: ``image_to_rgb`` returns a view of the
+message buffer for rgb8 (no copy; it may be read-only and keeps the message's buffer alive) and
+one vectorised OpenCV pass for the others.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import cv2
+import numpy as np
+
+from msg_bridge.stamp import make_header
+from msg_bridge.types import MessageTypes
+
+_CHANNELS_AND_BYTES: dict[str, tuple[int, int]] = {
+    "rgb8": (3, 1),
+    "bgr8": (3, 1),
+    "rgba8": (4, 1),
+    "bgra8": (4, 1),
+    "mono8": (1, 1),
+    "mono16": (1, 2),
+}
+SUPPORTED_ENCODINGS: tuple[str, ...] = tuple(_CHANNELS_AND_BYTES)
+
+_TO_RGB = {
+    "bgr8": cv2.COLOR_BGR2RGB,
+    "rgba8": cv2.COLOR_RGBA2RGB,
+    "bgra8": cv2.COLOR_BGRA2RGB,
+    "mono8": cv2.COLOR_GRAY2RGB,
+}
+_FROM_RGB = {
+    "bgr8": cv2.COLOR_RGB2BGR,
+    "rgba8": cv2.COLOR_RGB2RGBA,
+    "bgra8": cv2.COLOR_RGB2BGRA,
+    "mono8": cv2.COLOR_RGB2GRAY,
+}
+_COMPRESSED_EXTENSIONS = {"jpeg": ".jpg", "png": ".png"}
+
+
+class ImageEncodingError(ValueError):
+    """An image message or array has an unsupported encoding or inconsistent sizes."""
+
+
+def _pixel_rows(msg: Any, channels: int, nbytes: int) -> np.ndarray:
+    """The message's pixel bytes as an (H, W * channels * nbytes) uint8 view without padding."""
+    height, width, step = int(msg.height), int(msg.width), int(msg.step)
+    what = f"sensor_msgs/Image {width}x{height} {msg.encoding}"
+    if height <= 0 or width <= 0:
+        raise ImageEncodingError(f"{what}: zero image size")
+    row_bytes = width * channels * nbytes
+    if step < row_bytes:
+        raise ImageEncodingError(
+            f"{what}: step {step} is smaller than width * bytes per pixel = {row_bytes}"
+        )
+    buffer = np.frombuffer(msg.data, dtype=np.uint8)
+    if buffer.size < step * height:
+        raise ImageEncodingError(
+            f"{what}: data has {buffer.size} bytes, step * height needs {step * height}"
+        )
+    return buffer[: step * height].reshape(height, step)[:, :row_bytes]
+
+
+def image_to_rgb(msg: Any) -> np.ndarray:
+    """sensor_msgs/Image (rclpy or rosbags class) -> HxWx3 uint8 RGB.
+
+    For rgb8 the result is a view of ``msg.data`` (copy it before writing into it). Raises
+    ImageEncodingError naming the encoding and sizes for an unsupported encoding, zero sizes,
+    ``step`` smaller than a row, or data shorter than ``step * height``.
+    """
+    encoding = msg.encoding
+    if encoding not in _CHANNELS_AND_BYTES:
+        raise ImageEncodingError(
+            f"sensor_msgs/Image encoding {encoding!r} is not supported "
+            f"(supported: {', '.join(SUPPORTED_ENCODINGS)})"
+        )
+    channels, nbytes = _CHANNELS_AND_BYTES[encoding]
+    rows = _pixel_rows(msg, channels, nbytes)
+    height, width = rows.shape[0], int(msg.width)
+    if encoding == "mono16":
+        dtype = ">u2" if msg.is_bigendian else "<u2"
+        gray16 = rows.view(dtype)
+        gray = (gray16 >> 8).astype(np.uint8)
+        return cv2.cvtColor(gray, cv2.COLOR_GRAY2RGB)
+    if encoding == "mono8":
+        return cv2.cvtColor(rows, cv2.COLOR_GRAY2RGB)
+    pixels = rows.reshape(height, width, channels)
+    if encoding == "rgb8":
+        return pixels
+    return cv2.cvtColor(pixels, _TO_RGB[encoding])
+
+
+def _check_rgb(rgb: Any) -> np.ndarray:
+    if not isinstance(rgb, np.ndarray) or rgb.dtype != np.uint8:
+        raise ImageEncodingError(
+            f"expected an HxWx3 uint8 RGB array, got {type(rgb).__name__} "
+            f"{getattr(rgb, 'dtype', '')}"
+        )
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.shape[0] == 0 or rgb.shape[1] == 0:
+        raise ImageEncodingError(f"expected an HxWx3 uint8 RGB array, got shape {rgb.shape}")
+    return rgb
+
+
+def rgb_to_image(
+    rgb: np.ndarray,
+    stamp_ns: int,
+    frame_id: str,
+    types: MessageTypes,
+    encoding: str = "rgb8",
+) -> Any:
+    """HxWx3 uint8 RGB -> ``types.Image`` in ``encoding`` (unpadded rows, little-endian).
+
+    Raises ImageEncodingError for an unsupported encoding or an array that is not HxWx3 uint8.
+    """
+    rgb = _check_rgb(rgb)
+    if encoding not in _CHANNELS_AND_BYTES:
+        raise ImageEncodingError(
+            f"cannot write encoding {encoding!r} (supported: {', '.join(SUPPORTED_ENCODINGS)})"
+        )
+    if encoding == "rgb8":
+        pixels = np.ascontiguousarray(rgb)
+    elif encoding == "mono16":
+        gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+        pixels = (gray.astype("<u2") * np.uint16(257)).astype("<u2")
+    else:
+        pixels = cv2.cvtColor(rgb, _FROM_RGB[encoding])
+    channels, nbytes = _CHANNELS_AND_BYTES[encoding]
+    height, width = rgb.shape[:2]
+    return types.Image(
+        header=make_header(stamp_ns, frame_id, types),
+        height=height,
+        width=width,
+        encoding=encoding,
+        is_bigendian=0,
+        step=width * channels * nbytes,
+        data=types.uint8_array(pixels.reshape(-1).view(np.uint8)),
+    )
+
+
+def compressed_to_rgb(msg: Any) -> np.ndarray:
+    """sensor_msgs/CompressedImage (jpeg or png, any backend) -> HxWx3 uint8 RGB.
+
+    Raises ImageEncodingError naming the format and size when the data does not decode.
+    """
+    data = np.frombuffer(msg.data, dtype=np.uint8)
+    if "compresseddepth" in msg.format.lower():
+        raise ImageEncodingError(
+            f"sensor_msgs/CompressedImage format {msg.format!r}: depth images are not supported"
+        )
+    rgb = cv2.imdecode(data, cv2.IMREAD_COLOR_RGB) if data.size else None
+    if rgb is None:
+        raise ImageEncodingError(
+            f"sensor_msgs/CompressedImage (format {msg.format!r}, {data.size} bytes) "
+            "could not be decoded as jpeg or png"
+        )
+    return rgb
+
+
+def rgb_to_compressed(
+    rgb: np.ndarray,
+    stamp_ns: int,
+    frame_id: str,
+    types: MessageTypes,
+    fmt: str = "jpeg",
+    quality: int = 95,
+) -> Any:
+    """HxWx3 uint8 RGB -> ``types.CompressedImage`` (``fmt`` "jpeg" or "png").
+
+    The ``format`` field follows image_transport ("rgb8; jpeg compressed bgr8"). ``quality`` is
+    the JPEG quality (1-100); PNG is lossless. Raises ImageEncodingError for a bad format or array.
+    """
+    rgb = _check_rgb(rgb)
+    if fmt not in _COMPRESSED_EXTENSIONS:
+        raise ImageEncodingError(f"compressed format {fmt!r} is not supported (jpeg, png)")
+    params = [cv2.IMWRITE_JPEG_QUALITY, int(quality)] if fmt == "jpeg" else []
+    ok, encoded = cv2.imencode(
+        _COMPRESSED_EXTENSIONS[fmt], cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), params
+    )
+    if not ok:
+        raise ImageEncodingError(f"OpenCV failed to encode a {rgb.shape} image as {fmt}")
+    return types.CompressedImage(
+        header=make_header(stamp_ns, frame_id, types),
+        format=f"rgb8; {fmt} compressed bgr8",
+        data=types.uint8_array(encoded.reshape(-1)),
+    )

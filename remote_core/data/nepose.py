@@ -1,0 +1,164 @@
+"""NEPose reader (nasal endoscopy video with NDI optical-tracker poses).
+
+Layout (NOTES §4)::
+
+    SEQ/Frames/NNNN.jpg    1920x1080 frames with a circular field of view
+    SEQ/traj.xlsx          the NDI tracker's raw export: no header, row i = frame i
+
+traj.xlsx columns (0-based): 4 status ("OK", or e.g. "Too Few Markers" whose numbers are garbage),
+5-8 quaternion w x y z, 9-11 position in millimetres. A row whose status is not "OK" gives an
+invalid pose (flag False, NaN), not an error; an OK row with a bad number is an error.
+
+Frame convention (an assumption): the tracker reports the pose of the marker on the endoscope in
+the tracker's frame. It is used as camera-to-world as it stands: no hand-eye calibration between
+marker and camera optical frame is available, so none is applied. Converted: mm -> m.
+
+Frames are cropped to a square around the circular view: ``crop="center"`` (default) takes the
+centred square of side min(H, W), which for 1920x1080 is x in [420, 1500), as the authors' code
+does; ``crop=(x, y, size)`` takes that square; ``crop=None`` keeps the full frame. A given K is at
+the full frame's resolution and is shifted with the crop. Stamps: round(i * 1e9 / fps); the
+dataset's frame rate is not published, 30 fps is assumed by default.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from remote_core.data.errors import (
+    DatasetError,
+    DatasetLayoutError,
+    FrameCountError,
+    FrameReadError,
+    PoseFileError,
+)
+from remote_core.data.files import (
+    check_K_option,
+    numbered_files,
+    read_rgb,
+    require_dir,
+    stamps_from_fps,
+)
+from remote_core.data.sequence import Sequence
+from remote_core.data.xlsx import cell_number, read_rows
+from remote_core.geometry import quat_to_rot
+
+DEFAULT_FPS = 30.0
+STATUS_COLUMN = 4
+QUATERNION_COLUMNS = (5, 6, 7, 8)
+POSITION_COLUMNS = (9, 10, 11)
+QUAT_NORM_TOLERANCE = 1e-2
+
+Crop = tuple[int, int, int]
+
+
+def _parse_traj(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(valid [M], rows [M, 7] as tx ty tz (metres) qw qx qy qz; NaN where not valid)."""
+    rows = read_rows(path)
+    while rows and all(cell is None for cell in rows[-1]):
+        rows.pop()
+    if not rows:
+        raise PoseFileError(f"{path}: the sheet is empty")
+    valid = np.zeros(len(rows), dtype=bool)
+    values = np.full((len(rows), 7), np.nan)
+    for index, row in enumerate(rows):
+        status = row[STATUS_COLUMN] if len(row) > STATUS_COLUMN else None
+        if not (isinstance(status, str) and status.strip() == "OK"):
+            continue
+        where = f"{path}: row {index + 1}"
+        quat = [cell_number(row, c, where) for c in QUATERNION_COLUMNS]
+        position_mm = [cell_number(row, c, where) for c in POSITION_COLUMNS]
+        norm = float(np.linalg.norm(quat))
+        if abs(norm - 1.0) > QUAT_NORM_TOLERANCE:
+            raise PoseFileError(f"{where}: quaternion norm {norm:.6g} is not 1")
+        values[index] = [*(v / 1000.0 for v in position_mm), *quat]
+        valid[index] = True
+    return valid, values
+
+
+def _resolve_crop(crop: object, width: int, height: int, where: str) -> Crop | None:
+    if crop is None:
+        return None
+    if crop == "center":
+        size = min(width, height)
+        return (width - size) // 2, (height - size) // 2, size
+    try:
+        x, y, size = (int(v) for v in crop)  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        raise DatasetError(
+            f"{where}: crop must be 'center', None or (x, y, size), got {crop!r}"
+        ) from None
+    if x < 0 or y < 0 or size <= 0 or x + size > width or y + size > height:
+        raise DatasetError(
+            f"{where}: crop x={x} y={y} size={size} does not fit the {width}x{height} frames"
+        )
+    return x, y, size
+
+
+class NePoseSequence(Sequence):
+    """One NEPose sequence; see the module docstring for layout, crop and conventions."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        fps: float = DEFAULT_FPS,
+        crop: str | tuple[int, int, int] | None = "center",
+        trajectory: str | Path | None = None,
+        K: ArrayLike | None = None,
+    ) -> None:
+        seq = require_dir(Path(path), "NEPose sequence folder")
+        frames_dir = require_dir(seq / "Frames", "NEPose Frames folder")
+        frames = numbered_files(frames_dir, r"(\d+)\.(?:jpg|jpeg|png)")
+        if not frames:
+            raise DatasetLayoutError(f"{frames_dir}: no NNNN.jpg frames")
+        traj = Path(trajectory) if trajectory is not None else seq / "traj.xlsx"
+        valid, rows = _parse_traj(traj)
+        if len(rows) != len(frames):
+            raise FrameCountError(
+                f"{traj}: {len(rows)} rows but {len(frames)} frames in {frames_dir}"
+            )
+        self._frame_paths = [p for _, p in frames]
+        first = read_rgb(self._frame_paths[0])
+        self._full_size = (first.shape[1], first.shape[0])
+        self._crop = _resolve_crop(crop, *self._full_size, str(seq))
+        intrinsics = check_K_option(K, str(seq))
+        if intrinsics is not None and self._crop is not None:
+            intrinsics = intrinsics.copy()
+            intrinsics[0, 2] -= self._crop[0]
+            intrinsics[1, 2] -= self._crop[1]
+        poses = np.full((len(frames), 4, 4), np.nan)
+        poses[valid, :3, :3] = quat_to_rot(rows[valid, 3:])
+        poses[valid, :3, 3] = rows[valid, :3]
+        poses[valid, 3] = [0.0, 0.0, 0.0, 1.0]
+        crop_text = "none" if self._crop is None else "x={} y={} size={}".format(*self._crop)
+        super().__init__(
+            name=seq.name,
+            stamps_ns=stamps_from_fps(len(frames), fps, str(seq)),
+            poses=poses,
+            valid=valid,
+            K=intrinsics,
+            native_unit="mm",
+            source_format="nepose",
+            conversion=(
+                "NEPose NDI export (quaternion w x y z, position mm, status) -> camera-to-world "
+                "metres, tracker frame used as is (no hand-eye calibration), non-OK rows invalid; "
+                f"crop {crop_text}; stamps from {fps:g} fps"
+            ),
+            source_path=seq,
+        )
+
+    def _read_frame(self, index: int) -> np.ndarray:
+        path = self._frame_paths[index]
+        rgb = read_rgb(path)
+        if (rgb.shape[1], rgb.shape[0]) != self._full_size:
+            raise FrameReadError(
+                f"{path}: frame is {rgb.shape[1]}x{rgb.shape[0]}, the sequence's first frame is "
+                f"{self._full_size[0]}x{self._full_size[1]}"
+            )
+        if self._crop is None:
+            return rgb
+        x, y, size = self._crop
+        return np.ascontiguousarray(rgb[y : y + size, x : x + size])

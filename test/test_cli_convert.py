@@ -1,0 +1,115 @@
+"""`remote convert` end to end, through a subprocess like a user runs it."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+from data_fixtures import random_frames, random_poses, write_nepose, write_simcol
+
+from msg_bridge.bag import COMPRESSED_IMAGE_TOPIC, read_sequence
+from remote_core.data import open_sequence
+
+
+def remote(*args: str | Path) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        ["remote", "convert", *map(str, args)],
+        capture_output=True, text=True, env=os.environ, timeout=120,
+    )
+
+
+@pytest.fixture
+def simcol(tmp_path: Path) -> Path:
+    return write_simcol(tmp_path / "sc", "S1", random_poses(6), random_frames(6, 16, 12))
+
+
+def test_convert_writes_a_bag_and_refuses_to_overwrite(tmp_path: Path, simcol: Path) -> None:
+    out = tmp_path / "s1_bag"
+    result = remote("--format", "simcol", simcol, out, "--fps", "25")
+    assert result.returncode == 0, result.stderr
+    assert f"wrote {out}: 6 frames, 6 poses" in result.stdout and "frames/s" in result.stdout
+    assert "frame/s" in result.stderr  # the tqdm bar
+    bag, seq = read_sequence(out), open_sequence(simcol, "simcol", fps=25.0)
+    np.testing.assert_array_equal(bag.stamps_ns, seq.stamps_ns)
+    np.testing.assert_allclose(bag.poses, seq.poses, atol=1e-9)
+    np.testing.assert_array_equal(bag.frame(5), seq.frame(5))
+    before = (out / "s1_bag.mcap").read_bytes()
+
+    again = remote("--format", "simcol", simcol, out, "--quiet")
+    assert again.returncode == 2
+    assert again.stderr.strip() == (
+        f"remote convert: error: {out}: already exists; use --force (force=True) to replace it"
+    )
+    assert (out / "s1_bag.mcap").read_bytes() == before
+
+    forced = remote("--format", "simcol", simcol, out, "--force", "--compressed", "--zstd",
+                    "--quiet")
+    assert forced.returncode == 0, forced.stderr
+    assert read_sequence(out).image_topic == COMPRESSED_IMAGE_TOPIC
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s1_bag", "sc"]
+
+
+def test_bad_input_is_one_line_and_leaves_nothing(tmp_path: Path, simcol: Path) -> None:
+    (simcol / "Frames_S1" / "FrameBuffer_0005.png").unlink()
+    result = remote("--format", "simcol", simcol, tmp_path / "out", "--quiet")
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1 and "Traceback" not in result.stderr
+    assert "5 frames, but SavedPosition_S1.txt has 6 lines" in result.stderr
+    (simcol / "Frames_S1" / "FrameBuffer_0002.png").write_bytes(b"garbage")
+    (simcol / "SavedPosition_S1.txt").write_text(
+        "\n".join((simcol / "SavedPosition_S1.txt").read_text().splitlines()[:5]) + "\n"
+    )
+    (simcol / "SavedRotationQuaternion_S1.txt").write_text(
+        "\n".join((simcol / "SavedRotationQuaternion_S1.txt").read_text().splitlines()[:5]) + "\n"
+    )
+    result = remote("--format", "simcol", simcol, tmp_path / "out", "--quiet")
+    assert result.returncode == 2 and "FrameBuffer_0002.png: cannot be decoded" in result.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sc"]
+
+
+def test_options_that_do_not_apply_are_refused(tmp_path: Path, simcol: Path) -> None:
+    result = remote("--format", "tum", simcol, tmp_path / "out", "--fps", "30")
+    assert result.returncode == 2 and "--fps does not apply to --format tum" in result.stderr
+    result = remote("--format", "simcol", simcol, tmp_path / "out", "--no-crop")
+    assert result.returncode == 2 and "--no-crop does not apply to --format simcol" in result.stderr
+    result = remote("--format", "simcol", simcol, tmp_path / "out", "--image-format", "png")
+    assert result.returncode == 2 and "only with --compressed" in result.stderr
+
+
+def test_nepose_crop_and_intrinsics_options(tmp_path: Path) -> None:
+    poses = random_poses(3)
+    root = write_nepose(tmp_path / "n", poses, np.ones(3, bool), random_frames(3, 32, 18))
+    result = remote("--format", "nepose", root, tmp_path / "bag", "--crop", "2", "1", "16",
+                    "--intrinsics", "40", "41", "16", "9", "--fps", "50", "--quiet")
+    assert result.returncode == 0, result.stderr
+    bag = read_sequence(tmp_path / "bag")
+    assert bag.frame(0).shape == (16, 16, 3) and bag.native_unit == "mm"
+    np.testing.assert_array_equal(bag.K, [[40, 0, 14], [0, 41, 8], [0, 0, 1]])
+    np.testing.assert_array_equal(bag.stamps_ns, [0, 20_000_000, 40_000_000])
+
+
+def test_sigterm_mid_conversion_leaves_nothing(tmp_path: Path, simcol: Path) -> None:
+    """SIGTERM raises SystemExit inside the writer's with block, which removes the staging."""
+    script = textwrap.dedent(
+        f"""
+        import os, signal, sys
+        import remote_core.data.simcol as simcol
+        from remote_ros.cli import main
+        read = simcol.read_rgb
+        def read_then_terminate(path):
+            if path.name == "FrameBuffer_0003.png":
+                os.kill(os.getpid(), signal.SIGTERM)
+            return read(path)
+        simcol.read_rgb = read_then_terminate
+        sys.exit(main(["convert", "--format", "simcol", {str(simcol)!r},
+                       {str(tmp_path / "out")!r}, "--quiet"]))
+        """
+    )
+    result = subprocess.run([sys.executable, "-c", script], env=os.environ, timeout=120)
+    assert result.returncode == 143
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sc"]
