@@ -1,0 +1,490 @@
+"""The online tracker: video frames in, absolute camera poses out (no ROS).
+
+One `Tracker` is shared by the ROS node (``remote_ros.tracker_node``), ``remote evaluate`` and
+``remote bench``, so all three turn the same frames and stamps into the same poses.
+
+What it does with each frame (``Tracker.push(rgb, stamp_ns)``):
+
+1. Pairing by time, not by arrival count. The tracker keeps one *anchor*: the last frame whose
+   pose it knows. With stride ``k`` and nominal frame period ``T`` (a fixed value, or the median
+   of recent stamp differences), a frame's *span* is ``(stamp - anchor_stamp) / T`` periods.
+   - span < ``k - min(tolerance, 0.5)``: a frame between keyframes. ``push`` returns ``None`` and
+     the frame is not even preprocessed (the paper's protocol: poses for frames k, 2k, ...).
+   - span within ``k - min(tolerance, 0.5)`` .. ``k + tolerance``: the next keyframe. The net
+     predicts the relative pose anchor -> frame, the absolute pose is chained
+     (``T_frame = T_anchor @ T_rel``), the frame becomes the anchor: state ``TRACKING``.
+   - span > ``k + tolerance``: a gap (the keyframe was lost). The motion over the gap cannot be
+     estimated, so the pose is held and the frame becomes the new anchor: state ``REANCHORED``.
+   Because the early side never reaches past half a period, frame k-1 is never taken for frame k;
+   a tolerance above 0.5 lets a late frame (k+1, ...) stand in for a dropped keyframe.
+2. Degenerate frames (all black, saturated, uniform; see `FrameCheck`) and non-finite or
+   non-unit network outputs never touch the trajectory: the pose is held, the anchor is dropped and
+   the result is ``LOST``; the next good frame re-anchors (``REANCHORED``) with the held pose.
+3. A stamp not later than the previous frame's is ignored (``OUT_OF_ORDER``); a change of frame
+   size re-anchors.
+
+Poses are 4x4 float64 ``T_world_cam`` (metres, camera optical frame: z forward, x right, y down);
+the first frame gets the initial pose. Not thread-safe, except `Tracker.observe_stamp`.
+"""
+
+from __future__ import annotations
+
+import enum
+import threading
+import time
+from collections import deque
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from numpy.typing import ArrayLike, NDArray
+
+from remote_core.geometry import vec_to_pose
+
+Crop = tuple[int, int, int, int]
+"""A crop rectangle ``(x, y, width, height)`` in pixels of the native frame."""
+
+# A network's quaternion whose norm is further than this from 1 is a failed prediction.
+_UNIT_QUAT_TOLERANCE = 1e-3
+
+
+class FrameError(ValueError):
+    """A frame handed to the tracker is not an HxWx3 uint8 RGB image, or the crop does not fit."""
+
+
+class PoseError(ValueError):
+    """A pose handed to the tracker is not a finite 4x4 rigid transform."""
+
+
+class TrackState(enum.StrEnum):
+    """What the tracker did with a frame it acted on."""
+
+    INITIALIZED = "initialized"
+    """First frame after start or reset: it gets the initial pose and becomes the anchor."""
+    TRACKING = "tracking"
+    """A keyframe: pose chained from the anchor with the network's relative pose."""
+    REANCHORED = "reanchored"
+    """A gap, a size change or recovery from LOST: pose held, the frame is the new anchor."""
+    LOST = "lost"
+    """A degenerate frame or a failed prediction: pose held, no anchor until a good frame."""
+    OUT_OF_ORDER = "out_of_order"
+    """The stamp is not after the previous frame's: the frame is ignored."""
+
+
+@dataclass(frozen=True)
+class TrackedPose:
+    """The tracker's answer for one frame it acted on."""
+
+    stamp_ns: int
+    """The frame's stamp (integer nanoseconds), copied to every output."""
+    pose: NDArray[np.float64]
+    """T_world_cam [4, 4] after this frame (held, unchanged, unless the state is TRACKING)."""
+    state: TrackState
+    chain_length: int
+    """Relative poses chained since the last start or reset (grows the pose uncertainty)."""
+    processing_s: float
+    """Wall time ``push`` spent on this frame, seconds."""
+    relative: NDArray[np.float64] | None = None
+    """TRACKING only: the relative pose anchor -> frame, ``inv(T_anchor) @ T_frame``."""
+    anchor_stamp_ns: int | None = None
+    """TRACKING only: the stamp of the frame it was paired with."""
+    detail: str = ""
+    """Why, for REANCHORED, LOST and OUT_OF_ORDER."""
+
+    @property
+    def is_estimate(self) -> bool:
+        """True when ``pose`` is a pose of this frame (INITIALIZED or TRACKING), so publishable."""
+        return self.state in (TrackState.INITIALIZED, TrackState.TRACKING)
+
+
+@dataclass(frozen=True)
+class FrameCheck:
+    """Thresholds that mark a preprocessed frame (RGB in [0, 1]) as degenerate.
+
+    A frame is degenerate when its mean intensity is below ``dark_level`` (black: lens covered,
+    light off), above ``bright_level`` (saturated: tissue against the lens), or its standard
+    deviation is below ``min_contrast`` (uniform: nothing to see motion in).
+    """
+
+    dark_level: float = 0.02
+    bright_level: float = 0.98
+    min_contrast: float = 0.004
+
+    def problem(self, image: NDArray[np.float32]) -> str | None:
+        """Why ``image`` [3, H, W] (float in [0, 1]) is degenerate, or None when it is usable."""
+        mean = float(image.mean())
+        if mean < self.dark_level:
+            return f"frame too dark (mean intensity {mean:.4f} < {self.dark_level})"
+        if mean > self.bright_level:
+            return f"frame saturated (mean intensity {mean:.4f} > {self.bright_level})"
+        contrast = float(image.std())
+        if contrast < self.min_contrast:
+            return f"frame uniform (intensity std {contrast:.4f} < {self.min_contrast})"
+        return None
+
+
+class FramePeriodEstimator:
+    """The nominal frame period from the last ``window`` positive stamp differences.
+
+    Dropped frames only lengthen differences (to multiples of the period), so the estimate is
+    the median of the differences within half a period of their lower quartile: it stays right
+    while up to about half of the frames are missing. Beyond that, give the period explicitly.
+
+    Thread-safe: a node may feed every stamp it receives (also of frames it drops) from one thread
+    while the tracker reads the estimate from another. Stamps not after the last one are ignored.
+    """
+
+    def __init__(self, window: int = 31) -> None:
+        self._lock = threading.Lock()
+        self._differences: deque[int] = deque(maxlen=window)
+        self._last_stamp_ns: int | None = None
+
+    def observe(self, stamp_ns: int) -> None:
+        """Take one frame stamp (integer nanoseconds)."""
+        with self._lock:
+            if self._last_stamp_ns is not None:
+                if stamp_ns <= self._last_stamp_ns:
+                    return
+                self._differences.append(stamp_ns - self._last_stamp_ns)
+            self._last_stamp_ns = stamp_ns
+
+    def restart(self) -> None:
+        """Forget the last stamp (after a reset time may start over); keep the differences."""
+        with self._lock:
+            self._last_stamp_ns = None
+
+    @property
+    def period_ns(self) -> int | None:
+        """The estimated period in nanoseconds, or None before two stamps were seen."""
+        with self._lock:
+            if not self._differences:
+                return None
+            differences = np.fromiter(self._differences, dtype=np.int64)
+        low = np.percentile(differences, 25, method="lower")
+        single = differences[(differences >= 0.5 * low) & (differences <= 1.5 * low)]
+        return int(np.median(single))
+
+
+def prepare_frame(
+    rgb: NDArray[np.uint8], input_size: tuple[int, int], crop: Crop | None = None
+) -> NDArray[np.float32]:
+    """The network input of one frame: crop, resize, scale to [0, 1], channels first.
+
+    ``rgb`` is HxWx3 uint8 RGB at native resolution; ``crop`` ``(x, y, width, height)`` in native
+    pixels is cut first; the result is resized to ``input_size`` ``(height, width)`` (the order
+    of ``RemoteConfig.input_size``; area averaging when shrinking, bilinear otherwise) and
+    returned as float32 [3, height, width] in [0, 1]. This is the only place frames are
+    preprocessed for the network.
+    """
+    check_frame(rgb, crop)
+    if crop is not None:
+        x, y, width, height = crop
+        rgb = rgb[y : y + height, x : x + width]
+    target_h, target_w = input_size
+    if rgb.shape[:2] != (target_h, target_w):
+        shrinking = rgb.shape[0] >= target_h and rgb.shape[1] >= target_w
+        interpolation = cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR
+        rgb = cv2.resize(
+            np.ascontiguousarray(rgb), (target_w, target_h), interpolation=interpolation
+        )
+    return np.ascontiguousarray(rgb.transpose(2, 0, 1), dtype=np.float32) / np.float32(255.0)
+
+
+def check_frame(rgb: Any, crop: Crop | None = None) -> None:
+    """Raise FrameError unless ``rgb`` is a non-empty HxWx3 uint8 array and ``crop`` fits in it."""
+    if not isinstance(rgb, np.ndarray):
+        raise FrameError(f"frame: expected a numpy array, got {type(rgb).__name__}")
+    if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise FrameError(f"frame: expected HxWx3 uint8 RGB, got shape {rgb.shape} {rgb.dtype}")
+    height, width = rgb.shape[:2]
+    if height == 0 or width == 0:
+        raise FrameError(f"frame: empty image {width}x{height}")
+    if crop is not None:
+        x, y, crop_w, crop_h = crop
+        inside = x >= 0 and y >= 0 and x + crop_w <= width and y + crop_h <= height
+        if crop_w <= 0 or crop_h <= 0 or not inside:
+            raise FrameError(
+                f"crop (x={x}, y={y}, width={crop_w}, height={crop_h}) does not fit in the "
+                f"{width}x{height} frame"
+            )
+
+
+def check_pose(pose: ArrayLike, name: str = "pose") -> NDArray[np.float64]:
+    """``pose`` as a float64 4x4 copy; PoseError unless it is finite and rigid (R orthonormal)."""
+    T = np.array(pose, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise PoseError(f"{name}: expected a 4x4 matrix, got shape {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise PoseError(f"{name}: contains non-finite values")
+    R = T[:3, :3]
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) <= 0:
+        raise PoseError(f"{name}: the rotation block is not a rotation matrix")
+    if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0]):
+        raise PoseError(f"{name}: the last row must be [0, 0, 0, 1], got {T[3].tolist()}")
+    return T
+
+
+@dataclass
+class _Anchor:
+    """The last frame with a known pose: what the next keyframe is paired with."""
+
+    stamp_ns: int
+    native_shape: tuple[int, int]
+    tensor: torch.Tensor
+    cache: Any = field(default=None)
+
+
+class Tracker:
+    """Frames in, absolute camera poses out, with a REMOTE ``PoseNet``.
+
+    Args:
+        model: a PoseNet (``remote_core.models``): ``forward(prev, cur)`` and
+            ``predict_pair(prev, cur, prev_cache)`` on RGB [1, 3, H, W] float in [0, 1].
+        frame_stride: k, the keyframe spacing in frame periods (the paper: 4).
+        input_size: network input ``(height, width)`` as in ``RemoteConfig.input_size``;
+            None: the model config's.
+        crop: ``(x, y, width, height)`` cut from each native frame before resizing; None: whole.
+        initial_pose: T_world_cam [4, 4] of the first frame (and after each reset); None: identity.
+        device: torch device for the network ("cpu", "cuda", "cuda:1", ...).
+        pairing_tolerance: how far (in frame periods) a keyframe's span may be from k; see the
+            module docstring. 1.0 bridges one dropped keyframe.
+        frame_period_ns: the nominal frame period; None: estimated from the stamps seen.
+        reuse_features: pair with ``predict_pair`` reusing the anchor's cached features (same
+            poses as the uncached ``forward``, one feature pass less per pair).
+        frame_check: thresholds for degenerate frames.
+    """
+
+    def __init__(
+        self,
+        model: torch.nn.Module,
+        *,
+        frame_stride: int = 4,
+        input_size: tuple[int, int] | None = None,
+        crop: Crop | None = None,
+        initial_pose: ArrayLike | None = None,
+        device: str | torch.device = "cpu",
+        pairing_tolerance: float = 1.0,
+        frame_period_ns: int | None = None,
+        reuse_features: bool = True,
+        frame_check: FrameCheck | None = None,
+    ) -> None:
+        if frame_stride < 1:
+            raise ValueError(f"frame_stride must be >= 1, got {frame_stride}")
+        if pairing_tolerance < 0:
+            raise ValueError(f"pairing_tolerance must be >= 0, got {pairing_tolerance}")
+        if frame_period_ns is not None and frame_period_ns <= 0:
+            raise ValueError(f"frame_period_ns must be positive, got {frame_period_ns}")
+        size = input_size if input_size is not None else _config_input_size(model)
+        if len(size) != 2 or min(size) < 1:
+            raise ValueError(f"input_size must be (height, width) >= 1, got {size}")
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        self.frame_stride = int(frame_stride)
+        self.input_size = (int(size[0]), int(size[1]))
+        self.crop = None if crop is None else tuple(int(v) for v in crop)
+        self.pairing_tolerance = float(pairing_tolerance)
+        # The smallest span (frame periods) that makes a frame the next keyframe.
+        self._keyframe_span = self.frame_stride - min(self.pairing_tolerance, 0.5)
+        self.reuse_features = reuse_features
+        self.frame_check = frame_check or FrameCheck()
+        self._fixed_period_ns = frame_period_ns
+        self._periods = FramePeriodEstimator()
+        self._initial_pose = (
+            np.eye(4) if initial_pose is None else check_pose(initial_pose, "initial_pose")
+        )
+        self.reset()
+
+    @classmethod
+    def from_checkpoint(
+        cls, path: str | Path, *, device: str | torch.device = "cpu", **options: Any
+    ) -> Tracker:
+        """A tracker around the model in checkpoint ``path`` (loaded with weights_only=True).
+
+        Raises ``remote_core.models.checkpoint.CheckpointError`` naming the file when it is
+        missing, truncated or not a REMOTE checkpoint. ``options`` are the constructor's.
+        """
+        from remote_core.models.checkpoint import load_checkpoint
+
+        model, _metadata = load_checkpoint(path, map_location=device)
+        return cls(model, device=device, **options)
+
+    @property
+    def pose(self) -> NDArray[np.float64]:
+        """The current T_world_cam [4, 4] (a copy): the anchor's pose, or the held pose."""
+        return self._pose.copy()
+
+    @property
+    def initial_pose(self) -> NDArray[np.float64]:
+        """The pose the first frame gets after start or reset (a copy)."""
+        return self._initial_pose.copy()
+
+    @property
+    def frame_period_ns(self) -> int | None:
+        """The nominal frame period in use (fixed or estimated), or None before it is known."""
+        return self._fixed_period_ns or self._periods.period_ns
+
+    @property
+    def anchor_stamp_ns(self) -> int | None:
+        """The stamp of the frame the next keyframe pairs with, or None without an anchor."""
+        return None if self._anchor is None else self._anchor.stamp_ns
+
+    def observe_stamp(self, stamp_ns: int) -> None:
+        """Feed a frame stamp to the period estimate without the frame (thread-safe).
+
+        A node that drops frames before ``push`` feeds every received stamp here so the period
+        reflects the camera, not the node's processing rate.
+        """
+        self._periods.observe(int(stamp_ns))
+
+    def reset(self, initial_pose: ArrayLike | None = None) -> None:
+        """Start over: no anchor, the pose back to the initial pose (replaced when given)."""
+        if initial_pose is not None:
+            self._initial_pose = check_pose(initial_pose, "initial_pose")
+        self._pose = self._initial_pose.copy()
+        self._anchor: _Anchor | None = None
+        self._started = False
+        self._last_stamp_ns: int | None = None
+        self._chain_length = 0
+        self._periods.restart()
+
+    def set_pose(self, pose: ArrayLike) -> None:
+        """Set the current pose: the anchor frame is at ``pose`` and chaining continues from it."""
+        self._pose = check_pose(pose)
+
+    def push(self, rgb: NDArray[np.uint8], stamp_ns: int) -> TrackedPose | None:
+        """Take one frame (HxWx3 uint8 RGB, stamp in integer ns); None for a frame between
+        keyframes, else what the tracker did. Raises FrameError for a malformed frame."""
+        started = time.perf_counter()
+        check_frame(rgb, self.crop)
+        stamp_ns = int(stamp_ns)
+        self._periods.observe(stamp_ns)
+        if self._last_stamp_ns is not None and stamp_ns <= self._last_stamp_ns:
+            return self._answer(
+                TrackState.OUT_OF_ORDER,
+                stamp_ns,
+                started,
+                detail=f"stamp {stamp_ns} ns is not after the previous frame's "
+                f"{self._last_stamp_ns} ns",
+            )
+        self._last_stamp_ns = stamp_ns
+        native_shape = (int(rgb.shape[0]), int(rgb.shape[1]))
+        anchor = self._anchor
+        span = self._span(stamp_ns)
+        same_size = anchor is not None and anchor.native_shape == native_shape
+        if same_size and (span is None or span < self._keyframe_span):
+            return None
+
+        image = prepare_frame(rgb, self.input_size, self.crop)
+        problem = self.frame_check.problem(image)
+        if problem is not None:
+            return self._lose(stamp_ns, started, problem)
+        frame = _Anchor(stamp_ns, native_shape, torch.from_numpy(image)[None].to(self.device))
+        if anchor is None:
+            if self._started:
+                return self._reanchor(frame, started, "recovered from lost tracking")
+            return self._reanchor(frame, started, "", TrackState.INITIALIZED)
+        if not same_size:
+            sizes = f"{anchor.native_shape} to {native_shape}"
+            return self._reanchor(frame, started, f"frame size (HxW) changed from {sizes}")
+        if span > self.frame_stride + self.pairing_tolerance:
+            return self._reanchor(
+                frame,
+                started,
+                f"gap: {span:.2f} frame periods since the anchor frame, more than "
+                f"stride {self.frame_stride} + tolerance {self.pairing_tolerance}",
+            )
+        return self._track(anchor, frame, started)
+
+    def run(self, frames: Iterable[tuple[NDArray[np.uint8], int]]) -> Iterator[TrackedPose]:
+        """Push ``(rgb, stamp_ns)`` pairs in order and yield every non-None answer."""
+        for rgb, stamp_ns in frames:
+            answer = self.push(rgb, stamp_ns)
+            if answer is not None:
+                yield answer
+
+    def _span(self, stamp_ns: int) -> float | None:
+        """Frame periods between the anchor's stamp and ``stamp_ns`` (None: unknown)."""
+        period = self.frame_period_ns
+        if self._anchor is None or period is None:
+            return None
+        return (stamp_ns - self._anchor.stamp_ns) / period
+
+    def _predict(self, anchor: _Anchor, tensor: torch.Tensor) -> tuple[NDArray[np.float64], Any]:
+        """The network's relative pose vector [7] anchor -> frame, and the frame's feature cache."""
+        with torch.inference_mode():
+            if self.reuse_features:
+                out, cache = self.model.predict_pair(anchor.tensor, tensor, prev_cache=anchor.cache)
+            else:
+                out, cache = self.model(anchor.tensor, tensor), None
+        return out[0].detach().to("cpu", torch.float64).numpy(), cache
+
+    def _track(self, anchor: _Anchor, frame: _Anchor, started: float) -> TrackedPose:
+        vector, frame.cache = self._predict(anchor, frame.tensor)
+        quat_norm = float(np.linalg.norm(vector[3:]))
+        if not np.all(np.isfinite(vector)) or abs(quat_norm - 1.0) > _UNIT_QUAT_TOLERANCE:
+            detail = f"network output unusable: {vector.tolist()}"
+            return self._lose(frame.stamp_ns, started, detail)
+        relative = vec_to_pose(vector)
+        pose = self._pose @ relative
+        if not np.all(np.isfinite(pose)):
+            return self._lose(frame.stamp_ns, started, "chained pose is not finite")
+        self._pose = pose
+        self._chain_length += 1
+        self._anchor = frame
+        return self._answer(
+            TrackState.TRACKING,
+            frame.stamp_ns,
+            started,
+            relative=relative,
+            anchor_stamp_ns=anchor.stamp_ns,
+        )
+
+    def _reanchor(
+        self,
+        frame: _Anchor,
+        started: float,
+        detail: str,
+        state: TrackState = TrackState.REANCHORED,
+    ) -> TrackedPose:
+        self._anchor = frame
+        self._started = True
+        return self._answer(state, frame.stamp_ns, started, detail=detail)
+
+    def _lose(self, stamp_ns: int, started: float, detail: str) -> TrackedPose:
+        self._anchor = None
+        self._started = True
+        return self._answer(TrackState.LOST, stamp_ns, started, detail=detail)
+
+    def _answer(
+        self,
+        state: TrackState,
+        stamp_ns: int,
+        started: float,
+        *,
+        relative: NDArray[np.float64] | None = None,
+        anchor_stamp_ns: int | None = None,
+        detail: str = "",
+    ) -> TrackedPose:
+        return TrackedPose(
+            stamp_ns=stamp_ns,
+            pose=self._pose.copy(),
+            state=state,
+            chain_length=self._chain_length,
+            processing_s=time.perf_counter() - started,
+            relative=relative,
+            anchor_stamp_ns=anchor_stamp_ns,
+            detail=detail,
+        )
+
+
+def _config_input_size(model: torch.nn.Module) -> tuple[int, int]:
+    """The ``(height, width)`` the model was configured for (``model.config.input_size``)."""
+    config = getattr(model, "config", None)
+    size = getattr(config, "input_size", None)
+    if size is None:
+        raise ValueError("input_size: not given and the model has no config.input_size")
+    return int(size[0]), int(size[1])

@@ -1,0 +1,232 @@
+"""The tracker node's counters and their /diagnostics message.
+
+Counters are updated from the executor thread (receipt, decoding, drops, transport losses) and
+the worker thread (tracking) under one lock. Every image message the node receives ends up in
+exactly one of: ``bad`` (did not decode, or is no usable frame), ``dropped`` (replaced in the
+hand-off slot by a newer frame before the worker took it), ``processed`` (handed to the tracker)
+or ``errors`` (an internal error while tracking it). So at rest
+``received == bad + dropped + processed + errors``, and ``processed == skipped + published +
+lost + reanchored + out_of_order`` (skipped: between keyframes).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+from remote_core.tracker import TrackedPose, TrackState
+
+_OUTCOME_COUNTERS = {
+    TrackState.INITIALIZED: "published",
+    TrackState.TRACKING: "published",
+    TrackState.LOST: "lost",
+    TrackState.REANCHORED: "reanchored",
+    TrackState.OUT_OF_ORDER: "out_of_order",
+}
+
+
+@dataclass
+class _Interval:
+    """Sums since the last diagnostics message."""
+
+    received: int = 0
+    dropped: int = 0
+    published: int = 0
+    bad: int = 0
+    reanchored: int = 0
+    transport_lost: int = 0
+    latency_s: list[float] = field(default_factory=list)
+    processing_s: list[float] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Report:
+    """What one diagnostics message says."""
+
+    level: bytes
+    kind: str
+    """What the level is about: ok, waiting, lost, transport, dropping, bad or reanchored."""
+    message: str
+    values: dict[str, str]
+
+
+class NodeStats:
+    """Thread-safe frame counters, timings and the tracking state of the tracker node."""
+
+    def __init__(self, rate_warning_ratio: float) -> None:
+        self._lock = threading.Lock()
+        self._rate_warning_ratio = rate_warning_ratio
+        self.totals: Counter[str] = Counter()
+        self.bad_by_kind: Counter[str] = Counter()
+        self._interval = _Interval()
+        self._interval_start = time.monotonic()
+        self._transport_lost_base = 0
+        self._transport_lost_current = 0
+        self.state = "waiting"
+        self.detail = "no image received yet"
+        self.last_stamp_ns: int | None = None
+        self.last_latency_s: float | None = None
+        self.last_processing_s: float | None = None
+
+    def on_received(self, dropped_previous: bool) -> None:
+        """An image message arrived (executor thread); ``dropped_previous``: it replaced one."""
+        with self._lock:
+            self.totals["received"] += 1
+            self._interval.received += 1
+            if dropped_previous:
+                self.totals["dropped"] += 1
+                self._interval.dropped += 1
+
+    def on_transport_lost(self, total_count: int) -> None:
+        """DDS reported ``total_count`` messages lost by the current subscription."""
+        with self._lock:
+            grown = total_count - self._transport_lost_current
+            self._transport_lost_current = total_count
+            self._interval.transport_lost += max(grown, 0)
+
+    def on_subscription_replaced(self) -> None:
+        """A new subscription starts counting its transport losses from zero."""
+        with self._lock:
+            self._transport_lost_base += self._transport_lost_current
+            self._transport_lost_current = 0
+
+    def on_bad(self, kind: str) -> None:
+        """A message that is no usable frame (``kind``: the error's class name)."""
+        with self._lock:
+            self.totals["bad"] += 1
+            self.bad_by_kind[kind] += 1
+            self._interval.bad += 1
+
+    def on_error(self, kind: str) -> None:
+        """An internal error while tracking a frame (``kind``: the exception's class name)."""
+        with self._lock:
+            self.totals["errors"] += 1
+            self.bad_by_kind[kind] += 1
+            self._interval.bad += 1
+
+    def on_answer(self, answer: TrackedPose | None, latency_s: float, processing_s: float) -> None:
+        """The tracker's answer for one frame (None: between keyframes)."""
+        with self._lock:
+            self.totals["processed"] += 1
+            self.last_processing_s = processing_s
+            self._interval.processing_s.append(processing_s)
+            if answer is None:
+                self.totals["skipped"] += 1
+                return
+            self.totals[_OUTCOME_COUNTERS[answer.state]] += 1
+            self.last_stamp_ns = answer.stamp_ns
+            if answer.state is not TrackState.OUT_OF_ORDER:
+                self.state = answer.state.value
+                self.detail = answer.detail
+            if answer.is_estimate:
+                self.last_latency_s = latency_s
+                self._interval.published += 1
+                self._interval.latency_s.append(latency_s)
+            if answer.state is TrackState.REANCHORED:
+                self._interval.reanchored += 1
+
+    def on_reset(self) -> None:
+        with self._lock:
+            self.totals["resets"] += 1
+            self.state = "reset"
+            self.detail = "reset: the next frame starts from the initial pose"
+
+    def report(self, extra: dict[str, str]) -> Report:
+        """Summarise and start a new interval; ``extra`` values are added to the message."""
+        now = time.monotonic()
+        with self._lock:
+            interval, self._interval = self._interval, _Interval()
+            seconds = max(now - self._interval_start, 1e-9)
+            self._interval_start = now
+            values = {name: str(self.totals[name]) for name in _TOTAL_NAMES}
+            values["lost_in_transport"] = str(
+                self._transport_lost_base + self._transport_lost_current
+            )
+            values.update({f"bad_{kind}": str(n) for kind, n in sorted(self.bad_by_kind.items())})
+            values.update(
+                state=self.state,
+                detail=self.detail,
+                input_fps=f"{interval.received / seconds:.2f}",
+                pose_fps=f"{interval.published / seconds:.2f}",
+                latency_ms_last=_ms(self.last_latency_s),
+                latency_ms_mean=_ms(_mean(interval.latency_s)),
+                latency_ms_max=_ms(max(interval.latency_s, default=None)),
+                processing_ms_last=_ms(self.last_processing_s),
+                processing_ms_mean=_ms(_mean(interval.processing_s)),
+            )
+            values.update(extra)
+            level, kind, message = self._judge(interval)
+        return Report(level, kind, message, values)
+
+    def _judge(self, interval: _Interval) -> tuple[bytes, str, str]:
+        """Level, kind and one-line message of an interval (caller holds the lock)."""
+        arrived = interval.received + interval.transport_lost
+        if self.state == TrackState.LOST.value:
+            return DiagnosticStatus.ERROR, "lost", f"lost: {self.detail}"
+        if arrived and interval.received < self._rate_warning_ratio * arrived:
+            return (
+                DiagnosticStatus.WARN,
+                "transport",
+                (
+                    f"only {interval.received} of {arrived} frames arrived "
+                    f"({interval.transport_lost} lost in transport): large images need the "
+                    "shared-memory profile or a reliable publisher (docs/node.md)"
+                ),
+            )
+        if interval.dropped:
+            return (
+                DiagnosticStatus.WARN,
+                "dropping",
+                (
+                    f"dropping frames: {interval.dropped} of {interval.received} replaced by newer "
+                    "ones (processing slower than the camera)"
+                ),
+            )
+        if interval.bad:
+            return DiagnosticStatus.WARN, "bad", f"{interval.bad} unusable image messages"
+        if interval.reanchored:
+            return DiagnosticStatus.WARN, "reanchored", f"re-anchored: {self.detail}"
+        if self.totals["received"] == 0:
+            return DiagnosticStatus.WARN, "waiting", "no image received yet"
+        return DiagnosticStatus.OK, "ok", self.state
+
+
+_TOTAL_NAMES = (
+    "received",
+    "dropped",
+    "processed",
+    "skipped",
+    "published",
+    "lost",
+    "reanchored",
+    "out_of_order",
+    "bad",
+    "errors",
+    "resets",
+)
+
+
+def diagnostic_array(
+    report: Report, name: str, hardware_id: str, header: object
+) -> DiagnosticArray:
+    """The /diagnostics message of ``report`` with ``header`` (stamp: the last image's)."""
+    status = DiagnosticStatus(
+        level=report.level,
+        name=name,
+        message=report.message,
+        hardware_id=hardware_id,
+        values=[KeyValue(key=key, value=value) for key, value in report.values.items()],
+    )
+    return DiagnosticArray(header=header, status=[status])
+
+
+def _mean(values: list[float]) -> float | None:
+    return sum(values) / len(values) if values else None
+
+
+def _ms(seconds: float | None) -> str:
+    return "" if seconds is None else f"{seconds * 1e3:.2f}"

@@ -1,0 +1,73 @@
+"""Hand frames from the executor thread to one worker thread without ever queueing them.
+
+The executor's image callback puts each message into a `LatestSlot`; the worker takes whatever
+is newest when it is free. A message that is replaced before the worker took it is dropped and
+counted by the caller (``put`` says so), so the backlog is at most one message however slow the
+worker is.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from typing import Generic, TypeVar
+
+Item = TypeVar("Item")
+
+
+class LatestSlot(Generic[Item]):
+    """A single-slot mailbox: ``put`` replaces, ``take`` waits for an item or ``close``."""
+
+    def __init__(self) -> None:
+        self._condition = threading.Condition()
+        self._item: Item | None = None
+        self._closed = False
+
+    def put(self, item: Item) -> bool:
+        """Store ``item``; True when it replaced an item the worker had not taken (a drop)."""
+        with self._condition:
+            replaced = self._item is not None
+            self._item = item
+            self._condition.notify()
+            return replaced
+
+    def take(self) -> Item | None:
+        """The newest item, waiting until there is one; None once the slot is closed."""
+        with self._condition:
+            while self._item is None and not self._closed:
+                self._condition.wait()
+            if self._closed:
+                return None
+            item, self._item = self._item, None
+            return item
+
+    def close(self) -> None:
+        """Wake the worker and make every later ``take`` return None."""
+        with self._condition:
+            self._closed = True
+            self._condition.notify_all()
+
+
+class SlotWorker(Generic[Item]):
+    """One thread that calls ``handle(item)`` for each item it takes from ``slot``.
+
+    ``handle`` must not raise: the node catches and counts its errors per message.
+    """
+
+    def __init__(self, slot: LatestSlot[Item], handle: Callable[[Item], None], name: str) -> None:
+        self._slot = slot
+        self._handle = handle
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        """Close the slot and wait (at most ``timeout_s``) for the frame in progress."""
+        self._slot.close()
+        if self._thread.is_alive():
+            self._thread.join(timeout_s)
+
+    def _run(self) -> None:
+        while (item := self._slot.take()) is not None:
+            self._handle(item)

@@ -1,0 +1,187 @@
+"""The tracker node's parts without DDS traffic: hand-off slot, QoS choice, counters, parameters."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import rclpy
+import yaml
+from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.topic_endpoint_info import TopicEndpointInfo
+
+from remote_core.tracker import TrackedPose, TrackState
+from remote_ros.node_diagnostics import NodeStats
+from remote_ros.node_params import PARAMETERS, SettingsError, declare_parameters, read_settings
+from remote_ros.node_qos import choose_reliability
+from remote_ros.node_worker import LatestSlot, SlotWorker
+
+RELIABLE, BEST_EFFORT = ReliabilityPolicy.RELIABLE, ReliabilityPolicy.BEST_EFFORT
+
+
+def test_slot_keeps_only_the_newest_item_and_counts_every_drop() -> None:
+    slot: LatestSlot[int] = LatestSlot()
+    handled: list[int] = []
+    gate = threading.Event()
+
+    def slow(item: int) -> None:
+        gate.wait()
+        handled.append(item)
+
+    worker = SlotWorker(slot, slow, name="test_worker")
+    worker.start()
+    drops = 0
+    assert slot.put(0) is False
+    time.sleep(0.05)  # the worker took 0 and waits at the gate
+    for item in range(1, 100):
+        drops += slot.put(item)
+    gate.set()
+    deadline = time.monotonic() + 5
+    while 99 not in handled and time.monotonic() < deadline:
+        time.sleep(0.01)
+    worker.stop()
+    assert handled == [0, 99]
+    assert drops == 98
+    assert len(handled) + drops == 100
+    assert slot.take() is None  # closed
+
+
+def endpoint(reliability: ReliabilityPolicy) -> TopicEndpointInfo:
+    return TopicEndpointInfo(qos_profile=QoSProfile(depth=5, reliability=reliability))
+
+
+@pytest.mark.parametrize(
+    ("mode", "publishers", "expected"),
+    [
+        ("auto", [], BEST_EFFORT),
+        ("auto", [RELIABLE], RELIABLE),
+        ("auto", [RELIABLE, RELIABLE], RELIABLE),
+        ("auto", [RELIABLE, BEST_EFFORT], BEST_EFFORT),
+        ("auto", [BEST_EFFORT], BEST_EFFORT),
+        ("reliable", [BEST_EFFORT], RELIABLE),
+        ("best_effort", [RELIABLE], BEST_EFFORT),
+    ],
+)
+def test_subscription_reliability_follows_the_publishers(mode, publishers, expected) -> None:
+    assert choose_reliability(mode, [endpoint(p) for p in publishers]) == expected
+
+
+def answer(state: TrackState, detail: str = "") -> TrackedPose:
+    return TrackedPose(0, None, state, 0, 0.001, detail=detail)
+
+
+def test_stats_judge_lost_transport_losses_and_drops() -> None:
+    stats = NodeStats(rate_warning_ratio=0.5)
+    report = stats.report({})
+    assert (report.level, report.kind) == (DiagnosticStatus.WARN, "waiting")
+
+    for _ in range(4):
+        stats.on_received(dropped_previous=False)
+        stats.on_answer(answer(TrackState.TRACKING), 0.01, 0.005)
+    report = stats.report({"extra": "x"})
+    assert (report.level, report.kind) == (DiagnosticStatus.OK, "ok")
+    assert report.values["published"] == "4" and report.values["extra"] == "x"
+
+    stats.on_received(dropped_previous=False)
+    stats.on_transport_lost(9)
+    report = stats.report({})
+    assert report.kind == "transport" and "1 of 10" in report.message
+    assert report.values["lost_in_transport"] == "9"
+
+    stats.on_subscription_replaced()
+    stats.on_transport_lost(2)  # a new subscription counts from zero
+    stats.on_received(dropped_previous=True)
+    stats.on_received(dropped_previous=True)
+    assert stats.report({}).values["lost_in_transport"] == "11"
+    stats.on_received(dropped_previous=True)
+    report = stats.report({})
+    assert report.kind == "dropping" and report.values["dropped"] == "3"
+
+    stats.on_received(dropped_previous=False)
+    stats.on_answer(answer(TrackState.LOST, "frame too dark"), 0.01, 0.005)
+    report = stats.report({})
+    assert report.level == DiagnosticStatus.ERROR and "frame too dark" in report.message
+    assert report.values["lost"] == "1" and report.values["state"] == "lost"
+
+
+@pytest.fixture
+def context():
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    yield context
+    context.try_shutdown()
+
+
+def settings_of(context, **overrides):
+    node = Node(
+        "params_test",
+        context=context,
+        parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()],
+    )
+    try:
+        declare_parameters(node)
+        return read_settings(node), node.describe_parameters([p.name for p in PARAMETERS])
+    finally:
+        node.destroy_node()
+
+
+def test_parameters_are_described_ranged_and_read(context) -> None:
+    settings, descriptors = settings_of(
+        context,
+        crop=[420, 0, 1080, 1080],
+        frame_period=0.05,
+        input_height=112,
+        input_width=128,
+        pairing_tolerance=2,  # an integer for a real parameter
+        initial_pose=[1, 2, 3, 0, 0, 0, 1],
+    )
+    assert settings.pairing_tolerance == 2.0 and isinstance(settings.pairing_tolerance, float)
+    assert settings.initial_pose == (1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 1.0)
+    assert settings.crop == (420, 0, 1080, 1080)
+    assert settings.frame_period_ns == 50_000_000
+    assert settings.input_size == (112, 128)
+    assert all(d.description and d.read_only for d in descriptors)
+    stride = next(d for d in descriptors if d.name == "frame_stride")
+    assert (stride.integer_range[0].from_value, stride.integer_range[0].to_value) == (1, 100)
+    defaults, _ = settings_of(context)
+    assert defaults.crop is None and defaults.frame_period_ns is None
+    assert defaults.input_size is None and defaults.world_frame == "odom"
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        ({"qos": "sometimes"}, "qos"),
+        ({"crop": [1, 2, 3]}, "crop"),
+        ({"initial_pose": [0.0, 0.0, 0.0]}, "initial_pose"),
+        ({"input_height": 64}, "input_height"),
+        ({"dark_level": 0.9, "bright_level": 0.5}, "dark_level"),
+        ({"frame_stride": 0}, "frame_stride.*range"),
+        ({"frame_stride": "four"}, "frame_stride.*type"),
+        ({"frame_period": -1.0}, "frame_period.*range"),
+        ({"frame_period": 20}, "frame_period.*outside"),
+        ({"world_frame": 3}, "world_frame"),
+    ],
+)
+def test_bad_parameters_name_themselves(context, overrides, message) -> None:
+    with pytest.raises(SettingsError, match=message):
+        settings_of(context, **overrides)
+
+
+def test_the_shipped_parameter_file_lists_every_parameter_at_its_default(context) -> None:
+    path = Path(__file__).resolve().parents[1] / "config" / "tracker.yaml"
+    listed = yaml.safe_load(path.read_text())["remote_tracker"]["ros__parameters"]
+    assert listed == {spec.name: spec.default for spec in PARAMETERS}
+    node = Node(
+        "remote_tracker", context=context, cli_args=["--ros-args", "--params-file", str(path)]
+    )
+    try:
+        declare_parameters(node)
+        assert read_settings(node).frame_stride == 4
+    finally:
+        node.destroy_node()
