@@ -1,0 +1,216 @@
+"""The assembled pose network (REMOTE, its ablation variants and the baselines): ``PoseNet``.
+
+Data flow for a pair (frame i-k = ``prev``, frame i = ``cur``), paper Fig. 2 and Eq. 4:
+
+    f_{i-k} = F_S(prev), f_i = F_S(cur)                       modality S
+    f_m     = F_S(encode(flow(prev, cur)))                    modality O (FastFlowNet or given)
+    f_j     = F_J([prev, cur])                                modality C
+    pose    = PoseOutput(F_P(f_i (+) f_{i-k} (+) f_m (+) f_j))  concatenated in this order
+
+Inputs are RGB float32 in [0, 1] at the config's input size; the network normalises them itself
+(ImageNet mean/std for the extractors, FastFlowNet's own preparation for the flow) so that an
+exported graph is self-contained. The output [B, 7] is the relative pose prev -> cur,
+``[tx, ty, tz, qw, qx, qy, qz]``: metres and a unit quaternion with w >= 0, in the camera
+frame of ``prev`` (the label is inv(T_prev) @ T_cur).
+
+Per-frame work (F_S on a frame, FastFlowNet's pyramid of a frame) is collected in a
+``FrameCache``, so ``predict_pair`` reuses frame i-k's and pays one new image per pair.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from remote_core.models.config import RemoteConfig, get_config
+from remote_core.models.decoders import build_decoder
+from remote_core.models.fastflownet import FastFlowNet
+from remote_core.models.flow_encoding import FlowEncoding
+from remote_core.models.joint import JointExtractor
+from remote_core.models.mambaout import MambaOutExtractor
+from remote_core.models.pose_output import PoseOutput
+from remote_core.models.resnet import ResNetEncoder
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+#: The four parameter-holding parts of every PoseNet, as ``remote model info`` reports them.
+MODULE_NAMES = ("flow", "shared_extractor", "joint_extractor", "pose_decoder")
+
+
+@dataclass(frozen=True)
+class FrameCache:
+    """Per-frame features of one frame (opaque to callers): F_S output and flow pyramid."""
+
+    batch: int
+    size: tuple[int, int]
+    shared: Tensor | None
+    flow_pyramid: dict[int, Tensor] | None
+
+
+def build_shared_extractor(kind: str) -> nn.Module:
+    """F_S of the given kind: "mambaout" (192 ch) or "resnet18" (128 ch), both at 1/8."""
+    if kind == "mambaout":
+        return MambaOutExtractor()
+    if kind == "resnet18":
+        return ResNetEncoder("resnet18", in_channels=3, num_layers=2)
+    raise ValueError(f"build_shared_extractor: unknown kind {kind!r}")
+
+
+class PoseNet(nn.Module):
+    """Relative pose network built from a ``RemoteConfig`` (module doc)."""
+
+    def __init__(self, config: RemoteConfig):
+        super().__init__()
+        self.config = config
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1),
+                             persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1),
+                             persistent=False)
+        modalities = config.modalities
+        self.flow = FastFlowNet(centering=config.flow_centering) if config.builtin_flow else None
+        self.flow_encoding = (FlowEncoding(config.flow_value, config.flow_magnitude_scale)
+                              if config.uses_flow else None)
+        self.shared_extractor = (build_shared_extractor(config.shared_extractor)
+                                 if config.uses_shared_extractor else None)
+        self.joint_extractor = (JointExtractor(config.joint_extractor, config.joint_attention)
+                                if "C" in modalities else None)
+        fused = 0
+        if self.shared_extractor is not None:
+            fused += self.shared_extractor.out_channels * (2 * ("S" in modalities)
+                                                           + ("O" in modalities))
+        if self.joint_extractor is not None:
+            fused += self.joint_extractor.out_channels
+        self.fused_channels = fused
+        self.pose_decoder = build_decoder(config.pose_decoder, fused,
+                                          config.decoder_dwconv_groups)
+        self.pose_output = PoseOutput(config.translation_scale, config.rotation_scale)
+
+    # -- public API -------------------------------------------------------------------------
+
+    def forward(self, prev: Tensor, cur: Tensor, flow: Tensor | None = None) -> Tensor:
+        """Relative pose prev -> cur [B, 7]; ``flow`` [B, 2, H, W] pixels overrides FastFlowNet."""
+        self._check_frames(prev, cur)
+        batch = prev.shape[0]
+        both = self._encode(torch.cat([prev, cur], dim=0), with_pyramid=flow is None)
+        prev_cache, cur_cache = _split_cache(both, batch)
+        return self._predict(prev, cur, prev_cache, cur_cache, flow)
+
+    def encode_frame(self, frame: Tensor) -> FrameCache:
+        """Per-frame features of ``frame`` [B, 3, H, W], for ``predict_pair``'s ``prev_cache``."""
+        self._check_frames(frame, frame)
+        return self._encode(frame, with_pyramid=True)
+
+    def predict_pair(
+        self,
+        prev: Tensor,
+        cur: Tensor,
+        prev_cache: FrameCache | None = None,
+        flow: Tensor | None = None,
+    ) -> tuple[Tensor, FrameCache]:
+        """Same result as ``forward(prev, cur, flow)``, reusing ``prev``'s cached features.
+
+        ``prev_cache`` is the ``FrameCache`` returned when ``prev`` was the current frame of an
+        earlier call (or from ``encode_frame``); None computes it. Returns the pose [B, 7] and
+        ``cur``'s cache for the next pair.
+        """
+        self._check_frames(prev, cur)
+        if prev_cache is None:
+            prev_cache = self._encode(prev, with_pyramid=True)
+        elif (not isinstance(prev_cache, FrameCache) or prev_cache.batch != prev.shape[0]
+              or prev_cache.size != tuple(prev.shape[-2:])):
+            raise ValueError("PoseNet.predict_pair: prev_cache is not the FrameCache of a "
+                             f"[{prev.shape[0]}, 3, {prev.shape[2]}, {prev.shape[3]}] frame "
+                             "from this network")
+        cur_cache = self._encode(cur, with_pyramid=True)
+        return self._predict(prev, cur, prev_cache, cur_cache, flow), cur_cache
+
+    def module_parameter_counts(self) -> dict[str, int]:
+        """Parameters of each part in ``MODULE_NAMES`` (0 for an absent part)."""
+        counts = {name: sum(p.numel() for p in getattr(self, name).parameters())
+                  if getattr(self, name) is not None else 0 for name in MODULE_NAMES}
+        total = sum(p.numel() for p in self.parameters())
+        if sum(counts.values()) != total:
+            raise RuntimeError(f"PoseNet: parameters outside {MODULE_NAMES}: "
+                               f"{total - sum(counts.values())}")
+        return counts
+
+    # -- internals --------------------------------------------------------------------------
+
+    def _normalise(self, rgb: Tensor) -> Tensor:
+        return (rgb - self.mean) / self.std
+
+    def _check_frames(self, prev: Tensor, cur: Tensor) -> None:
+        height, width = self.config.input_size
+        for name, x in (("prev", prev), ("cur", cur)):
+            if (not isinstance(x, Tensor) or x.ndim != 4 or x.shape[1] != 3
+                    or tuple(x.shape[-2:]) != (height, width) or not x.is_floating_point()):
+                shape = tuple(x.shape) if isinstance(x, Tensor) else type(x).__name__
+                raise ValueError(f"PoseNet: {name} must be a float RGB tensor [B, 3, {height}, "
+                                 f"{width}] (config {self.config.name!r}), got {shape}")
+        if prev.shape != cur.shape:
+            raise ValueError(f"PoseNet: prev {tuple(prev.shape)} and cur {tuple(cur.shape)} "
+                             "differ in shape")
+
+    def _encode(self, frames: Tensor, with_pyramid: bool) -> FrameCache:
+        shared = None
+        if self.shared_extractor is not None and "S" in self.config.modalities:
+            shared = self.shared_extractor(self._normalise(frames))
+        pyramid = None
+        if with_pyramid and self.flow is not None and self.flow.centering == "frame":
+            pyramid = self.flow.frame_pyramid(frames)
+        return FrameCache(frames.shape[0], tuple(frames.shape[-2:]), shared, pyramid)
+
+    def _flow(self, prev: Tensor, cur: Tensor, prev_cache: FrameCache, cur_cache: FrameCache,
+              flow: Tensor | None) -> Tensor:
+        if flow is not None:
+            expected = (prev.shape[0], 2, *prev.shape[-2:])
+            if not isinstance(flow, Tensor) or tuple(flow.shape) != expected:
+                shape = tuple(flow.shape) if isinstance(flow, Tensor) else type(flow).__name__
+                raise ValueError(f"PoseNet: flow must be [B, 2, H, W] = {list(expected)} "
+                                 f"(pixels at input size), got {shape}")
+            return flow
+        if self.flow is None:
+            raise ValueError(f"PoseNet: config {self.config.name!r} has flow_source 'external': "
+                             "pass the flow [B, 2, H, W] (pixels) to forward/predict_pair")
+        if self.flow.centering != "frame":
+            return self.flow.estimate(prev, cur)
+        first = prev_cache.flow_pyramid or self.flow.frame_pyramid(prev)
+        second = cur_cache.flow_pyramid or self.flow.frame_pyramid(cur)
+        return self.flow.flow_from_pyramids(first, second, tuple(prev.shape[-2:]))
+
+    def _predict(self, prev: Tensor, cur: Tensor, prev_cache: FrameCache,
+                 cur_cache: FrameCache, flow: Tensor | None) -> Tensor:
+        modalities = self.config.modalities
+        features = []
+        if "S" in modalities:
+            features += [cur_cache.shared, prev_cache.shared]
+        if "O" in modalities:
+            flow = self._flow(prev, cur, prev_cache, cur_cache, flow)
+            features.append(self.shared_extractor(self._normalise(self.flow_encoding(flow))))
+        if "C" in modalities:
+            pair = torch.cat([self._normalise(prev), self._normalise(cur)], dim=1)
+            features.append(self.joint_extractor(pair))
+        fused = torch.cat(features, dim=1) if len(features) > 1 else features[0]
+        return self.pose_output(self.pose_decoder(fused))
+
+
+def _split_cache(cache: FrameCache, batch: int) -> tuple[FrameCache, FrameCache]:
+    """Split the cache of a [prev; cur] batch into the two frames' caches."""
+    def part(sl: slice) -> FrameCache:
+        shared = cache.shared[sl] if cache.shared is not None else None
+        pyramid = ({k: v[sl] for k, v in cache.flow_pyramid.items()}
+                   if cache.flow_pyramid is not None else None)
+        return FrameCache(batch, cache.size, shared, pyramid)
+    return part(slice(0, batch)), part(slice(batch, None))
+
+
+def build_model(config: RemoteConfig | str = "remote") -> PoseNet:
+    """A freshly initialised ``PoseNet`` for a config or a config name."""
+    if isinstance(config, str):
+        config = get_config(config)
+    if not isinstance(config, RemoteConfig):
+        raise TypeError(f"build_model: expected a RemoteConfig or a config name, "
+                        f"got {type(config).__name__}")
+    return PoseNet(config)
