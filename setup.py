@@ -29,6 +29,8 @@ setup(
         "console_scripts": [
             "remote = remote_ros.cli:main",
             "tracker_node = remote_ros.tracker_node:main",
+            "bag_player = remote_ros.bag_player:main",
+            "pose_recorder = remote_ros.pose_recorder:main",
         ],
     },
 )

@@ -1,0 +1,348 @@
+"""bag_player over real DDS: a player process, subscribers in the test process."""
+
+from __future__ import annotations
+
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from geometry_msgs.msg import PoseStamped
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+)
+from rclpy.serialization import deserialize_message
+from ros_util import JAZZY, finish, ros_node, spin_until, start, write_bag
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability
+from rosbags.interfaces import QosTime as T
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosgraph_msgs.msg import Clock
+from scipy.stats import theilslopes
+from std_msgs.msg import String
+
+from remote_ros import bag_player
+from remote_ros.bag_tools import BagError, playback_qos
+
+POSE = "geometry_msgs/msg/PoseStamped"
+UNKNOWN_TYPE = "remote_missing_msgs/msg/Blob"
+S = 1_000_000_000
+BAG_START_NS = 1_700_000_000 * S
+BE = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
+KEEP_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1)
+
+
+def pose_msg(i: int):
+    """A rosbags PoseStamped whose x position and header stamp (s) are ``i``."""
+    t = JAZZY.types
+    return t[POSE](
+        header=t["std_msgs/msg/Header"](
+            stamp=t["builtin_interfaces/msg/Time"](sec=i, nanosec=0), frame_id="odom"
+        ),
+        pose=t["geometry_msgs/msg/Pose"](
+            position=t["geometry_msgs/msg/Point"](x=float(i), y=0.0, z=0.0),
+            orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+        ),
+    )
+
+
+def string_msg(text: str):
+    return JAZZY.types["std_msgs/msg/String"](data=text)
+
+
+def offer(reliability: QosReliability, durability: QosDurability) -> Qos:
+    """A publisher offer as `ros2 bag record` stores it (history unknown, durations infinite)."""
+    inf = T(9223372036, 854775807)
+    return Qos(
+        QosHistory.UNKNOWN,
+        0,
+        reliability,
+        durability,
+        inf,
+        inf,
+        QosLiveliness.AUTOMATIC,
+        inf,
+        False,
+    )
+
+
+def bag_bytes(path: Path, topic: str) -> list[bytes]:
+    with Reader(path) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        return [bytes(data) for _, _, data in reader.messages(conns)]
+
+
+def x_of(raw: bytes) -> float:
+    return deserialize_message(raw, PoseStamped).pose.position.x
+
+
+def test_player_honours_rate_start_offset_topics_and_qos_override(tmp_path: Path) -> None:
+    # /a: 20 poses 100 ms apart (recorded reliable); /b: strings at the same times.
+    messages = []
+    for i in range(20):
+        messages.append(("/a", POSE, BAG_START_NS + i * S // 10, pose_msg(i)))
+        messages.append(("/b", "std_msgs/msg/String", BAG_START_NS + i * S // 10, string_msg("b")))
+    bag = write_bag(
+        tmp_path / "bag",
+        messages,
+        offers={"/a": [offer(QosReliability.RELIABLE, QosDurability.VOLATILE)]},
+    )
+    arrivals: list[tuple[float, bytes]] = []  # (publication time in s, payload)
+    others: list[bytes] = []
+    with ros_node("listener") as (node, executor):
+        node.create_subscription(
+            PoseStamped,
+            "/a",
+            lambda raw, info: arrivals.append((info["source_timestamp"] / S, raw)),
+            BE,
+            raw=True,
+        )
+        node.create_subscription(String, "/b", others.append, BE, raw=True)
+        player = start(
+            "bag_player",
+            str(bag),
+            "--rate",
+            "2",
+            "--start-offset",
+            "0.5",
+            "--topics",
+            "/a",
+            "--qos",
+            "best_effort",
+            "--wait-for-subscribers",
+            "1",
+            "--wait-timeout",
+            "30",
+        )
+        assert spin_until(executor, lambda: node.get_publishers_info_by_topic("/a"), 30)
+        offered = node.get_publishers_info_by_topic("/a")[0].qos_profile
+        spin_until(executor, lambda: player.poll() is not None, 30)
+        code, log = finish(player)
+        spin_until(executor, lambda: len(arrivals) >= 15, 5)
+        spin_until(executor, lambda: False, 0.2)
+    assert code == 0, log
+    assert offered.reliability == ReliabilityPolicy.BEST_EFFORT
+    assert others == []
+    expected = bag_bytes(bag, "/a")[5:]  # recorded 0.5 s and later
+    assert [raw for _, raw in arrivals] == expected
+    bag_s = np.array([x_of(raw) / 10 for _, raw in arrivals])
+    wall_s = np.array([t for t, _ in arrivals])
+    # Robust line fit (a busy machine may delay a callback or two).
+    slope = theilslopes(wall_s, bag_s).slope
+    assert slope == pytest.approx(0.5, abs=0.05)  # --rate 2: half the recorded spacing
+    residuals = wall_s - slope * bag_s
+    assert np.median(np.abs(residuals - np.median(residuals))) < 0.02
+
+
+def test_player_loops_publishes_clock_offers_recorded_qos_and_stops_on_sigint(
+    tmp_path: Path,
+) -> None:
+    bag = write_bag(
+        tmp_path / "bag",
+        [("/a", POSE, BAG_START_NS + i * S // 20, pose_msg(i)) for i in range(5)],
+        offers={"/a": [offer(QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL)]},
+    )
+    xs: list[float] = []
+    clock_ns: list[int] = []
+    with ros_node("listener") as (node, executor):
+        node.create_subscription(PoseStamped, "/a", lambda m: xs.append(m.pose.position.x), 100)
+        node.create_subscription(
+            Clock, "/clock", lambda m: clock_ns.append(m.clock.sec * S + m.clock.nanosec), BE
+        )
+        player = start(
+            "bag_player",
+            str(bag),
+            "--loop",
+            "--clock",
+            "100",
+            "--wait-for-subscribers",
+            "1",
+            "--wait-topics",
+            "/a",
+            "--ros-args",
+            "-r",
+            "__node:=looper",
+        )
+        assert spin_until(executor, lambda: len(xs) >= 13, 30), xs
+        publisher = node.get_publishers_info_by_topic("/a")[0]
+        player.send_signal(signal.SIGINT)
+        code, log = finish(player)
+    assert code == 0, log
+    assert "sent" in log
+    assert publisher.node_name == "looper"
+    assert publisher.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+    assert publisher.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    assert xs[:13] == [0.0, 1.0, 2.0, 3.0, 4.0] * 2 + [0.0, 1.0, 2.0]
+    clock = np.array(clock_ns) - BAG_START_NS
+    assert len(clock) > 10
+    assert clock.min() >= 0 and clock.max() <= S // 5  # never past the last message
+    assert (np.diff(clock) < 0).sum() >= 2  # time jumps back at each new pass
+
+
+def test_acked_mode_plays_faster_than_recorded_and_loses_nothing(tmp_path: Path) -> None:
+    stamps = [BAG_START_NS + i * S for i in range(30)]  # 29 s recorded
+    bag = write_bag(tmp_path / "bag", [("/a", POSE, t, pose_msg(i)) for i, t in enumerate(stamps)])
+    received: list[bytes] = []
+    clock_ns: list[int] = []
+    with ros_node("listener") as (node, executor):
+        node.create_subscription(PoseStamped, "/a", received.append, KEEP_ALL, raw=True)
+        node.create_subscription(
+            Clock, "/clock", lambda m: clock_ns.append(m.clock.sec * S + m.clock.nanosec), KEEP_ALL
+        )
+        began = time.monotonic()
+        player = start(
+            "bag_player",
+            str(bag),
+            "--acked",
+            "--clock",
+            "--wait-for-subscribers",
+            "1",
+            "--wait-timeout",
+            "30",
+        )
+        code, log = finish(player)
+        took = time.monotonic() - began
+        spin_until(executor, lambda: len(received) >= 30 and len(clock_ns) >= 30, 5)
+    assert code == 0, log
+    assert received == bag_bytes(bag, "/a")
+    assert clock_ns == stamps  # in acked mode /clock steps to each message's stamp
+    assert took < 15, f"acked playback of a 29 s bag took {took:.1f} s"
+
+
+def _truncated(tmp_path: Path) -> Path:
+    bag = write_bag(tmp_path / "cut", [("/a", POSE, BAG_START_NS, pose_msg(0))])
+    mcap = next(bag.glob("*.mcap"))
+    mcap.write_bytes(mcap.read_bytes()[:-40])
+    return bag
+
+
+def test_truncated_bag_is_one_line_error_not_traceback(tmp_path: Path) -> None:
+    code, log = finish(start("bag_player", str(_truncated(tmp_path))), timeout_s=60)
+    assert code == 2, log
+    assert "Traceback" not in log
+    assert log.strip().startswith("bag_player: error:") and "cannot read the bag" in log
+    assert len(log.strip().splitlines()) == 1
+
+
+def _corrupt_summary(tmp_path: Path) -> Path:
+    bag = write_bag(tmp_path / "garbled", [("/a", POSE, BAG_START_NS, pose_msg(0))])
+    mcap = next(bag.glob("*.mcap"))
+    data = bytearray(mcap.read_bytes())
+    at = data.rindex(POSE.encode())  # the schema record in the summary section
+    data[at] = 0xFF  # no longer UTF-8
+    mcap.write_bytes(bytes(data))
+    return bag
+
+
+def _missing_file(tmp_path: Path) -> Path:
+    bag = write_bag(tmp_path / "gone", [("/a", POSE, BAG_START_NS, pose_msg(0))])
+    next(bag.glob("*.mcap")).unlink()
+    return bag
+
+
+def _no_metadata(tmp_path: Path) -> Path:
+    bag = write_bag(tmp_path / "killed", [("/a", POSE, BAG_START_NS, pose_msg(0))])
+    (bag / "metadata.yaml").unlink()
+    return bag
+
+
+def _empty(tmp_path: Path) -> Path:
+    with Writer(tmp_path / "empty", version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        writer.add_connection("/a", POSE, typestore=JAZZY)
+    return tmp_path / "empty"
+
+
+def _unknown_type_only(tmp_path: Path) -> Path:
+    with Writer(tmp_path / "custom", version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conn = writer.add_connection(
+            "/custom", UNKNOWN_TYPE, msgdef="uint8 value", rihs01="RIHS01_" + "0" * 64
+        )
+        writer.write(conn, BAG_START_NS, b"\x00\x01\x00\x00\x07")
+    return tmp_path / "custom"
+
+
+@pytest.mark.parametrize(
+    ("make_bag", "extra", "expected"),
+    [
+        (lambda p: p / "nothing_here", [], "no such bag"),
+        (_no_metadata, [], "no metadata.yaml"),
+        (_missing_file, [], "database files are missing"),
+        (_truncated, [], "cannot read the bag"),
+        (_corrupt_summary, [], "cannot read the bag: corrupt file (UnicodeDecodeError"),
+        (_empty, [], "holds no messages"),
+        (_unknown_type_only, [], "nothing to play: skipping /custom"),
+        (
+            lambda p: write_bag(p / "b", [("/a", POSE, BAG_START_NS, pose_msg(0))]),
+            ["--topics", "/a", "/camera/image_raw"],
+            "no topic /camera/image_raw in the bag; it has /a",
+        ),
+        (
+            lambda p: write_bag(
+                p / "b", [("/a", POSE, BAG_START_NS + i * S, pose_msg(i)) for i in range(3)]
+            ),
+            ["--start-offset", "5"],
+            "past the bag's end (2 s)",
+        ),
+    ],
+    ids=[
+        "missing",
+        "no-metadata",
+        "missing-file",
+        "truncated",
+        "corrupt",
+        "empty",
+        "unknown-type",
+        "missing-topic",
+        "offset-past-end",
+    ],
+)
+def test_bad_bags_give_a_clear_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], make_bag, extra: list[str], expected: str
+) -> None:
+    bag = make_bag(tmp_path)
+    assert bag_player.main([bag_player.PROG, str(bag), *extra]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("bag_player: error: ") and str(bag) in err
+    assert expected in err
+
+
+def test_unknown_type_error_says_which_package_is_missing(tmp_path: Path) -> None:
+    with Reader(_unknown_type_only(tmp_path)) as reader, pytest.raises(BagError) as info:
+        bag_player.select_topics(reader)
+    assert "message package 'remote_missing_msgs' is not installed" in str(info.value)
+
+
+def test_reads_the_layout_ros2_bag_record_writes(tmp_path: Path) -> None:
+    # ros2 bag record (Jazzy) names the storage file <bag>_0.mcap and says ros_distro: jazzy.
+    bag = write_bag(
+        tmp_path / "rosbag2_2026_01_01-00_00_00",
+        [("/a", POSE, BAG_START_NS + i * S, pose_msg(i)) for i in range(3)],
+        offers={"/a": [offer(QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL)] * 2},
+    )
+    (storage,) = bag.glob("*.mcap")
+    storage.rename(bag / f"{bag.name}_0.mcap")
+    meta_path = bag / "metadata.yaml"
+    meta = yaml.safe_load(meta_path.read_text())
+    info = meta["rosbag2_bagfile_information"]
+    info["relative_file_paths"] = [f"{bag.name}_0.mcap"]
+    info["files"][0]["path"] = f"{bag.name}_0.mcap"
+    info["ros_distro"] = "jazzy"
+    meta_path.write_text(yaml.safe_dump(meta))
+    with bag_player.open_bag(bag) as reader:
+        (topic,), warnings = bag_player.select_topics(reader)
+    assert warnings == []
+    assert (topic.name, topic.type_name, topic.message_count) == ("/a", POSE, 3)
+    assert playback_qos(topic.offers).durability == DurabilityPolicy.TRANSIENT_LOCAL
+
+
+def test_executables_resolve_through_the_ament_index() -> None:
+    for name, usage in [
+        ("bag_player", "usage: bag_player"),
+        ("pose_recorder", "usage: pose_recorder"),
+    ]:
+        code, log = finish(start(name, "--help"), timeout_s=60)  # lib/remote_ros/NAME via the index
+        assert code == 0 and usage in log, log
