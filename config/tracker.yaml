@@ -12,6 +12,8 @@ remote_tracker:
     device: "cpu"
     # CPU threads for inference; 0: torch's default (all cores)
     torch_threads: 0
+    # network arithmetic: auto (bf16 where the device has native bf16, else fp32), fp32, bf16
+    precision: "auto"
     # k: a pose for every k-th frame by stamp (the paper: 4)
     frame_stride: 4
     # network input size in pixels; 0 and 0: the model's (its config's input_size)

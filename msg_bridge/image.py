@@ -47,7 +47,26 @@ _COMPRESSED_EXTENSIONS = {"jpeg": ".jpg", "png": ".png"}
 
 
 class ImageEncodingError(ValueError):
-    """An image message or array has an unsupported encoding or inconsistent sizes."""
+    """An image message or array has an unsupported encoding or inconsistent sizes.
+
+    Messages are rejected with one of the subclasses, so a node can count them by kind.
+    """
+
+
+class UnsupportedEncodingError(ImageEncodingError):
+    """The encoding (or compressed format) is not one this module reads or writes."""
+
+
+class ImageSizeError(ImageEncodingError):
+    """The sizes are inconsistent: zero width or height, or ``step`` smaller than a row."""
+
+
+class TruncatedImageError(ImageEncodingError):
+    """The pixel data is shorter than ``step * height``."""
+
+
+class UndecodableImageError(ImageEncodingError):
+    """Compressed image data that does not decode."""
 
 
 def _pixel_rows(msg: Any, channels: int, nbytes: int) -> np.ndarray:
@@ -55,15 +74,15 @@ def _pixel_rows(msg: Any, channels: int, nbytes: int) -> np.ndarray:
     height, width, step = int(msg.height), int(msg.width), int(msg.step)
     what = f"sensor_msgs/Image {width}x{height} {msg.encoding}"
     if height <= 0 or width <= 0:
-        raise ImageEncodingError(f"{what}: zero image size")
+        raise ImageSizeError(f"{what}: zero image size")
     row_bytes = width * channels * nbytes
     if step < row_bytes:
-        raise ImageEncodingError(
+        raise ImageSizeError(
             f"{what}: step {step} is smaller than width * bytes per pixel = {row_bytes}"
         )
     buffer = np.frombuffer(msg.data, dtype=np.uint8)
     if buffer.size < step * height:
-        raise ImageEncodingError(
+        raise TruncatedImageError(
             f"{what}: data has {buffer.size} bytes, step * height needs {step * height}"
         )
     return buffer[: step * height].reshape(height, step)[:, :row_bytes]
@@ -78,7 +97,7 @@ def image_to_rgb(msg: Any) -> np.ndarray:
     """
     encoding = msg.encoding
     if encoding not in _CHANNELS_AND_BYTES:
-        raise ImageEncodingError(
+        raise UnsupportedEncodingError(
             f"sensor_msgs/Image encoding {encoding!r} is not supported "
             f"(supported: {', '.join(SUPPORTED_ENCODINGS)})"
         )
@@ -152,15 +171,17 @@ def compressed_to_rgb(msg: Any) -> np.ndarray:
     """
     data = np.frombuffer(msg.data, dtype=np.uint8)
     if "compresseddepth" in msg.format.lower():
-        raise ImageEncodingError(
+        raise UnsupportedEncodingError(
             f"sensor_msgs/CompressedImage format {msg.format!r}: depth images are not supported"
         )
-    rgb = cv2.imdecode(data, cv2.IMREAD_COLOR_RGB) if data.size else None
+    what = f"sensor_msgs/CompressedImage (format {msg.format!r}, {data.size} bytes)"
+    try:
+        rgb = cv2.imdecode(data, cv2.IMREAD_COLOR_RGB) if data.size else None
+    except cv2.error as exc:  # e.g. a header claiming more pixels than OpenCV allows
+        reason = str(exc).strip().splitlines()[-1]
+        raise UndecodableImageError(f"{what} was refused by the decoder: {reason}") from None
     if rgb is None:
-        raise ImageEncodingError(
-            f"sensor_msgs/CompressedImage (format {msg.format!r}, {data.size} bytes) "
-            "could not be decoded as jpeg or png"
-        )
+        raise UndecodableImageError(f"{what} could not be decoded as jpeg or png")
     return rgb
 
 

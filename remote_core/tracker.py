@@ -21,7 +21,11 @@ What it does with each frame (``Tracker.push(rgb, stamp_ns)``):
    non-unit network outputs never touch the trajectory: the pose is held, the anchor is dropped and
    the result is ``LOST``; the next good frame re-anchors (``REANCHORED``) with the held pose.
 3. A stamp not later than the previous frame's is ignored (``OUT_OF_ORDER``); a change of frame
-   size re-anchors.
+   size re-anchors. A stamp that jumps far (more than `PERIOD_JUMP_PERIODS` periods and 1 s)
+   ahead of or behind the previous frame's is ignored too (``OUT_OF_ORDER``) unless the next
+   frame confirms the jump (`remote_core.stamps`); that frame then re-anchors on the new time
+   line with the pose held (``REANCHORED``). So one hostile stamp far in the future costs one
+   frame, and a camera clock that was set or a bag that was restarted costs two.
 
 Poses are 4x4 float64 ``T_world_cam`` (metres, camera optical frame: z forward, x right, y down);
 the first frame gets the initial pose. Not thread-safe, except `Tracker.observe_stamp`.
@@ -44,12 +48,18 @@ import torch
 from numpy.typing import ArrayLike, NDArray
 
 from remote_core.geometry import vec_to_pose
+from remote_core.perf.inference import prepare_for_inference
+from remote_core.stamps import StampTimeline, StampVerdict, jump_limit_ns
 
 Crop = tuple[int, int, int, int]
 """A crop rectangle ``(x, y, width, height)`` in pixels of the native frame."""
 
 # A network's quaternion whose norm is further than this from 1 is a failed prediction.
 _UNIT_QUAT_TOLERANCE = 1e-3
+PERIOD_JUMP_PERIODS = 10.0
+"""A stamp more than this many frame periods (and more than 1 s) from the previous frame's is a
+jump of time that the next frame must confirm (`remote_core.stamps`). The tracker uses at least
+twice its pairing window (stride + tolerance), so a frame it could pair is never held back."""
 
 
 class FrameError(ValueError):
@@ -93,7 +103,11 @@ class TrackedPose:
     anchor_stamp_ns: int | None = None
     """TRACKING only: the stamp of the frame it was paired with."""
     detail: str = ""
-    """Why, for REANCHORED, LOST and OUT_OF_ORDER."""
+    """Why, in words, for REANCHORED, LOST and OUT_OF_ORDER (INITIALIZED: where it starts)."""
+    reason: str = ""
+    """Why, as a short name to count and log by: LOST ``dark``, ``saturated``, ``uniform``,
+    ``bad_output``, ``pose_not_finite``; OUT_OF_ORDER ``stale``, ``time_jump``; REANCHORED
+    ``gap``, ``size_change``, ``recovered``, ``time_jump``; empty otherwise."""
 
     @property
     def is_estimate(self) -> bool:
@@ -106,24 +120,28 @@ class FrameCheck:
     """Thresholds that mark a preprocessed frame (RGB in [0, 1]) as degenerate.
 
     A frame is degenerate when its mean intensity is below ``dark_level`` (black: lens covered,
-    light off), above ``bright_level`` (saturated: tissue against the lens), or its standard
-    deviation is below ``min_contrast`` (uniform: nothing to see motion in).
+    light off), above ``bright_level`` (saturated: tissue against the lens), or the standard
+    deviation over the image of every colour channel is below ``min_contrast`` (uniform, also in
+    colour, e.g. blood on the lens: nothing to see motion in).
     """
 
     dark_level: float = 0.02
     bright_level: float = 0.98
     min_contrast: float = 0.004
 
-    def problem(self, image: NDArray[np.float32]) -> str | None:
-        """Why ``image`` [3, H, W] (float in [0, 1]) is degenerate, or None when it is usable."""
+    def problem(self, image: NDArray[np.float32]) -> tuple[str, str] | None:
+        """Why ``image`` [3, H, W] (float in [0, 1]) is degenerate, as (reason, text): reason
+        ``dark``, ``saturated`` or ``uniform``; None when it is usable."""
         mean = float(image.mean())
         if mean < self.dark_level:
-            return f"frame too dark (mean intensity {mean:.4f} < {self.dark_level})"
+            return "dark", f"frame too dark (mean intensity {mean:.4f} < {self.dark_level})"
         if mean > self.bright_level:
-            return f"frame saturated (mean intensity {mean:.4f} > {self.bright_level})"
-        contrast = float(image.std())
+            return "saturated", f"frame saturated (mean intensity {mean:.4f} > {self.bright_level})"
+        # Spatial spread per channel: a flat coloured frame (blood on the lens) has no texture
+        # even though its channels differ from each other.
+        contrast = float(image.reshape(image.shape[0], -1).std(axis=1).max())
         if contrast < self.min_contrast:
-            return f"frame uniform (intensity std {contrast:.4f} < {self.min_contrast})"
+            return "uniform", f"frame uniform (intensity std {contrast:.4f} < {self.min_contrast})"
         return None
 
 
@@ -134,36 +152,45 @@ class FramePeriodEstimator:
     the median of the differences within half a period of their lower quartile: it stays right
     while up to about half of the frames are missing. Beyond that, give the period explicitly.
 
+    Stamps are judged by a `StampTimeline` with a limit of ``PERIOD_JUMP_PERIODS`` periods: stamps
+    not after the last one are ignored, and a jump counts (as a new time line; the jump itself is
+    no difference) only once the next stamp confirms it, so one stamp far off never freezes it.
+
     Thread-safe: a node may feed every stamp it receives (also of frames it drops) from one thread
-    while the tracker reads the estimate from another. Stamps not after the last one are ignored.
+    while the tracker reads the estimate from another.
     """
 
     def __init__(self, window: int = 31) -> None:
         self._lock = threading.Lock()
         self._differences: deque[int] = deque(maxlen=window)
-        self._last_stamp_ns: int | None = None
+        self._timeline = StampTimeline()
 
     def observe(self, stamp_ns: int) -> None:
         """Take one frame stamp (integer nanoseconds)."""
         with self._lock:
-            if self._last_stamp_ns is not None:
-                if stamp_ns <= self._last_stamp_ns:
-                    return
-                self._differences.append(stamp_ns - self._last_stamp_ns)
-            self._last_stamp_ns = stamp_ns
+            last = self._timeline.last_ns
+            limit = jump_limit_ns(self._period_locked(), PERIOD_JUMP_PERIODS)
+            step = self._timeline.step(stamp_ns, limit)
+            if step.verdict is StampVerdict.NEXT and last is not None:
+                self._differences.append(stamp_ns - last)
+            elif step.verdict is StampVerdict.JUMPED:  # the step from the held stamp to this one
+                self._differences.append(stamp_ns - (last + step.jump_ns))
 
     def restart(self) -> None:
         """Forget the last stamp (after a reset time may start over); keep the differences."""
         with self._lock:
-            self._last_stamp_ns = None
+            self._timeline.restart()
 
     @property
     def period_ns(self) -> int | None:
         """The estimated period in nanoseconds, or None before two stamps were seen."""
         with self._lock:
-            if not self._differences:
-                return None
-            differences = np.fromiter(self._differences, dtype=np.int64)
+            return self._period_locked()
+
+    def _period_locked(self) -> int | None:
+        if not self._differences:
+            return None
+        differences = np.fromiter(self._differences, dtype=np.int64)
         low = np.percentile(differences, 25, method="lower")
         single = differences[(differences >= 0.5 * low) & (differences <= 1.5 * low)]
         return int(np.median(single))
@@ -256,6 +283,9 @@ class Tracker:
         reuse_features: pair with ``predict_pair`` reusing the anchor's cached features (same
             poses as the uncached ``forward``, one feature pass less per pair).
         frame_check: thresholds for degenerate frames.
+        precision: "auto" (bf16 where the device has native bf16, else fp32), "fp32" (the
+            reference path) or "bf16": see ``remote_core.perf.inference``; ``self.precision``
+            is the resolved one. bf16 runs a converted copy of ``model``.
     """
 
     def __init__(
@@ -271,6 +301,7 @@ class Tracker:
         frame_period_ns: int | None = None,
         reuse_features: bool = True,
         frame_check: FrameCheck | None = None,
+        precision: str = "auto",
     ) -> None:
         if frame_stride < 1:
             raise ValueError(f"frame_stride must be >= 1, got {frame_stride}")
@@ -282,7 +313,7 @@ class Tracker:
         if len(size) != 2 or min(size) < 1:
             raise ValueError(f"input_size must be (height, width) >= 1, got {size}")
         self.device = torch.device(device)
-        self.model = model.to(self.device).eval()
+        self.model, self.precision = prepare_for_inference(model, precision, self.device)
         self.frame_stride = int(frame_stride)
         self.input_size = (int(size[0]), int(size[1]))
         self.crop = None if crop is None else tuple(int(v) for v in crop)
@@ -347,7 +378,7 @@ class Tracker:
         self._pose = self._initial_pose.copy()
         self._anchor: _Anchor | None = None
         self._started = False
-        self._last_stamp_ns: int | None = None
+        self._timeline = StampTimeline()
         self._chain_length = 0
         self._periods.restart()
 
@@ -362,15 +393,23 @@ class Tracker:
         check_frame(rgb, self.crop)
         stamp_ns = int(stamp_ns)
         self._periods.observe(stamp_ns)
-        if self._last_stamp_ns is not None and stamp_ns <= self._last_stamp_ns:
+        previous_ns = self._timeline.last_ns
+        step = self._timeline.step(stamp_ns, self._jump_limit_ns())
+        if step.verdict is StampVerdict.STALE:
+            detail = f"stamp {stamp_ns} ns is not after the previous frame's {previous_ns} ns"
             return self._answer(
-                TrackState.OUT_OF_ORDER,
-                stamp_ns,
-                started,
-                detail=f"stamp {stamp_ns} ns is not after the previous frame's "
-                f"{self._last_stamp_ns} ns",
+                TrackState.OUT_OF_ORDER, stamp_ns, started, detail=detail, reason="stale"
             )
-        self._last_stamp_ns = stamp_ns
+        if step.verdict is StampVerdict.HELD:
+            detail = (
+                f"stamp jumps {step.jump_ns * 1e-9:+.3f} s from the previous frame's: ignored "
+                "unless the next frame confirms the jump"
+            )
+            return self._answer(
+                TrackState.OUT_OF_ORDER, stamp_ns, started, detail=detail, reason="time_jump"
+            )
+        if step.verdict is StampVerdict.JUMPED:
+            self._anchor = None  # it belongs to the old time line
         native_shape = (int(rgb.shape[0]), int(rgb.shape[1]))
         anchor = self._anchor
         span = self._span(stamp_ns)
@@ -381,22 +420,30 @@ class Tracker:
         image = prepare_frame(rgb, self.input_size, self.crop)
         problem = self.frame_check.problem(image)
         if problem is not None:
-            return self._lose(stamp_ns, started, problem)
+            return self._lose(stamp_ns, started, *problem)
         frame = _Anchor(stamp_ns, native_shape, torch.from_numpy(image)[None].to(self.device))
+        if step.verdict is StampVerdict.JUMPED:
+            detail = (
+                f"time jumped {step.jump_ns * 1e-9:+.3f} s (confirmed by the next frame): "
+                "a new time line, pose held"
+            )
+            return self._reanchor(frame, started, detail, "time_jump")
         if anchor is None:
             if self._started:
-                return self._reanchor(frame, started, "recovered from lost tracking")
-            return self._reanchor(frame, started, "", TrackState.INITIALIZED)
+                return self._reanchor(frame, started, "recovered from lost tracking", "recovered")
+            return self._reanchor(
+                frame, started, "first frame: at the initial pose", "", TrackState.INITIALIZED
+            )
         if not same_size:
             sizes = f"{anchor.native_shape} to {native_shape}"
-            return self._reanchor(frame, started, f"frame size (HxW) changed from {sizes}")
+            detail = f"frame size (HxW) changed from {sizes}"
+            return self._reanchor(frame, started, detail, "size_change")
         if span > self.frame_stride + self.pairing_tolerance:
-            return self._reanchor(
-                frame,
-                started,
+            detail = (
                 f"gap: {span:.2f} frame periods since the anchor frame, more than "
-                f"stride {self.frame_stride} + tolerance {self.pairing_tolerance}",
+                f"stride {self.frame_stride} + tolerance {self.pairing_tolerance}"
             )
+            return self._reanchor(frame, started, detail, "gap")
         return self._track(anchor, frame, started)
 
     def run(self, frames: Iterable[tuple[NDArray[np.uint8], int]]) -> Iterator[TrackedPose]:
@@ -405,6 +452,11 @@ class Tracker:
             answer = self.push(rgb, stamp_ns)
             if answer is not None:
                 yield answer
+
+    def _jump_limit_ns(self) -> int:
+        """How far (ns) a stamp may be from the previous frame's before it is a jump of time."""
+        window = self.frame_stride + self.pairing_tolerance
+        return jump_limit_ns(self.frame_period_ns, max(PERIOD_JUMP_PERIODS, 2.0 * window))
 
     def _span(self, stamp_ns: int) -> float | None:
         """Frame periods between the anchor's stamp and ``stamp_ns`` (None: unknown)."""
@@ -427,11 +479,12 @@ class Tracker:
         quat_norm = float(np.linalg.norm(vector[3:]))
         if not np.all(np.isfinite(vector)) or abs(quat_norm - 1.0) > _UNIT_QUAT_TOLERANCE:
             detail = f"network output unusable: {vector.tolist()}"
-            return self._lose(frame.stamp_ns, started, detail)
+            return self._lose(frame.stamp_ns, started, "bad_output", detail)
         relative = vec_to_pose(vector)
         pose = self._pose @ relative
         if not np.all(np.isfinite(pose)):
-            return self._lose(frame.stamp_ns, started, "chained pose is not finite")
+            detail = "chained pose is not finite"
+            return self._lose(frame.stamp_ns, started, "pose_not_finite", detail)
         self._pose = pose
         self._chain_length += 1
         self._anchor = frame
@@ -448,16 +501,17 @@ class Tracker:
         frame: _Anchor,
         started: float,
         detail: str,
+        reason: str,
         state: TrackState = TrackState.REANCHORED,
     ) -> TrackedPose:
         self._anchor = frame
         self._started = True
-        return self._answer(state, frame.stamp_ns, started, detail=detail)
+        return self._answer(state, frame.stamp_ns, started, detail=detail, reason=reason)
 
-    def _lose(self, stamp_ns: int, started: float, detail: str) -> TrackedPose:
+    def _lose(self, stamp_ns: int, started: float, reason: str, detail: str) -> TrackedPose:
         self._anchor = None
         self._started = True
-        return self._answer(TrackState.LOST, stamp_ns, started, detail=detail)
+        return self._answer(TrackState.LOST, stamp_ns, started, detail=detail, reason=reason)
 
     def _answer(
         self,
@@ -468,6 +522,7 @@ class Tracker:
         relative: NDArray[np.float64] | None = None,
         anchor_stamp_ns: int | None = None,
         detail: str = "",
+        reason: str = "",
     ) -> TrackedPose:
         return TrackedPose(
             stamp_ns=stamp_ns,
@@ -478,6 +533,7 @@ class Tracker:
             relative=relative,
             anchor_stamp_ns=anchor_stamp_ns,
             detail=detail,
+            reason=reason,
         )
 
 

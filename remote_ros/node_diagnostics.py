@@ -6,7 +6,9 @@ exactly one of: ``bad`` (did not decode, or is no usable frame), ``dropped`` (re
 hand-off slot by a newer frame before the worker took it), ``processed`` (handed to the tracker)
 or ``errors`` (an internal error while tracking it). So at rest
 ``received == bad + dropped + processed + errors``, and ``processed == skipped + published +
-lost + reanchored + out_of_order`` (skipped: between keyframes).
+lost + reanchored + out_of_order`` (skipped: between keyframes). Bad messages and errors are
+also counted by kind (``bad_<ErrorClass>``), and lost, re-anchored and out-of-order frames by the
+tracker's reason (``lost_dark``, ``reanchored_gap``, ``out_of_order_time_jump``, ...).
 """
 
 from __future__ import annotations
@@ -62,8 +64,11 @@ class NodeStats:
         self._rate_warning_ratio = rate_warning_ratio
         self.totals: Counter[str] = Counter()
         self.bad_by_kind: Counter[str] = Counter()
+        self.by_reason: Counter[str] = Counter()
         self._interval = _Interval()
-        self._interval_start = time.monotonic()
+        self._started = self._interval_start = time.monotonic()
+        self.trajectory_start_ns: int | None = None
+        """Stamp of the frame that got the initial pose, since the last start or reset."""
         self._transport_lost_base = 0
         self._transport_lost_current = 0
         self.state = "waiting"
@@ -117,7 +122,10 @@ class NodeStats:
             if answer is None:
                 self.totals["skipped"] += 1
                 return
-            self.totals[_OUTCOME_COUNTERS[answer.state]] += 1
+            counter = _OUTCOME_COUNTERS[answer.state]
+            self.totals[counter] += 1
+            if answer.reason:
+                self.by_reason[f"{counter}_{answer.reason}"] += 1
             self.last_stamp_ns = answer.stamp_ns
             if answer.state is not TrackState.OUT_OF_ORDER:
                 self.state = answer.state.value
@@ -128,12 +136,15 @@ class NodeStats:
                 self._interval.latency_s.append(latency_s)
             if answer.state is TrackState.REANCHORED:
                 self._interval.reanchored += 1
+            if answer.state is TrackState.INITIALIZED:
+                self.trajectory_start_ns = answer.stamp_ns
 
     def on_reset(self) -> None:
         with self._lock:
             self.totals["resets"] += 1
             self.state = "reset"
             self.detail = "reset: the next frame starts from the initial pose"
+            self.trajectory_start_ns = None
 
     def report(self, extra: dict[str, str]) -> Report:
         """Summarise and start a new interval; ``extra`` values are added to the message."""
@@ -147,6 +158,7 @@ class NodeStats:
                 self._transport_lost_base + self._transport_lost_current
             )
             values.update({f"bad_{kind}": str(n) for kind, n in sorted(self.bad_by_kind.items())})
+            values.update({name: str(n) for name, n in sorted(self.by_reason.items())})
             values.update(
                 state=self.state,
                 detail=self.detail,
@@ -157,6 +169,10 @@ class NodeStats:
                 latency_ms_max=_ms(max(interval.latency_s, default=None)),
                 processing_ms_last=_ms(self.last_processing_s),
                 processing_ms_mean=_ms(_mean(interval.processing_s)),
+                uptime_s=f"{now - self._started:.1f}",
+                trajectory_start_ns=(
+                    "" if self.trajectory_start_ns is None else str(self.trajectory_start_ns)
+                ),
             )
             values.update(extra)
             level, kind, message = self._judge(interval)

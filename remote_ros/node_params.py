@@ -70,6 +70,13 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         "CPU threads for inference; 0: torch's default (all cores)",
         int_range=(0, 256),
     ),
+    ParamSpec(
+        "precision",
+        "auto",
+        "network arithmetic: auto (bf16 where the device has native bf16, else fp32), fp32 "
+        "(reference), bf16",
+        choices=("auto", "fp32", "bf16"),
+    ),
     ParamSpec("frame_stride", 4, "k: a pose for every k-th frame by stamp", int_range=(1, 100)),
     ParamSpec(
         "input_height", 0, "network input height in pixels; 0: the model's", int_range=(0, 4096)
@@ -184,6 +191,7 @@ class NodeSettings:
     checkpoint: str
     device: str
     torch_threads: int
+    precision: str
     frame_stride: int
     input_size: tuple[int, int] | None
     crop: tuple[int, int, int, int] | None

@@ -34,11 +34,23 @@ from sensor_msgs.msg import CompressedImage, Image
 from std_srvs.srv import Trigger
 
 from msg_bridge.image import compressed_to_rgb, image_to_rgb
-from msg_bridge.pose import matrix_to_odometry, matrix_to_pose_stamped, pose_to_matrix
+from msg_bridge.pose import (
+    matrix_to_odometry,
+    matrix_to_pose,
+    matrix_to_pose_stamped,
+    pose_to_matrix,
+)
 from msg_bridge.stamp import make_header, stamp_to_ns
 from msg_bridge.types import rclpy_types
 from remote_core.models.checkpoint import CheckpointError
-from remote_core.tracker import FrameCheck, TrackedPose, Tracker, check_frame, check_pose
+from remote_core.tracker import (
+    FrameCheck,
+    TrackedPose,
+    Tracker,
+    TrackState,
+    check_frame,
+    check_pose,
+)
 from remote_ros.assets import MissingAssetError, default_checkpoint
 from remote_ros.node_diagnostics import NodeStats, diagnostic_array
 from remote_ros.node_params import (
@@ -118,7 +130,8 @@ class TrackerNode(Node):
         self.create_timer(self.settings.diagnostics_period, self._publish_diagnostics)
         self.get_logger().info(
             f"tracking {self._image_topic} with {self._checkpoint} on {self._tracker.device} "
-            f"(stride {self._tracker.frame_stride}, input {self._tracker.input_size} HxW)"
+            f"(stride {self._tracker.frame_stride}, input {self._tracker.input_size} HxW); "
+            f"starting from the initial pose {_pose_text(self._tracker.initial_pose)}"
         )
 
     def close(self) -> None:
@@ -148,6 +161,7 @@ class TrackerNode(Node):
             tracker = Tracker.from_checkpoint(
                 path,
                 device=device,
+                precision=settings.precision,
                 frame_stride=settings.frame_stride,
                 input_size=settings.input_size,
                 crop=settings.crop,
@@ -205,7 +219,7 @@ class TrackerNode(Node):
             kind = type(exc).__name__
             self._stats.on_received(dropped_previous=False)
             self._stats.on_bad(kind)
-            self._warn_throttled(kind, f"image message rejected: {exc}")
+            self._warn_throttled(kind, f"image message rejected ({kind}): {exc}")
             return
         self._tracker.observe_stamp(stamp_ns)
         frame = _Frame(rgb, stamp_ns, msg.header.frame_id, received_at)
@@ -245,6 +259,7 @@ class TrackerNode(Node):
                 "frame_period_s": "" if period is None else f"{period * 1e-9:.6f}",
                 "frame_stride": str(self._tracker.frame_stride),
                 "checkpoint": str(self._checkpoint),
+                "initial_pose": _pose_text(self._tracker.initial_pose),
             }
         )
         stamp_ns = self._stats.last_stamp_ns
@@ -278,7 +293,13 @@ class TrackerNode(Node):
         processing_s = time.perf_counter() - started
         self._stats.on_answer(answer, time.monotonic() - frame.received_at, processing_s)
         if answer is not None and not answer.is_estimate:
-            self._warn_throttled(answer.state.value, f"{answer.state.value}: {answer.detail}")
+            kind = f"{answer.state.value} {answer.reason}"
+            self._warn_throttled(kind, f"{kind}: {answer.detail}")
+        elif answer is not None and answer.state is TrackState.INITIALIZED:
+            self.get_logger().info(
+                f"first frame (stamp {answer.stamp_ns} ns) is at the initial pose "
+                f"{_pose_text(answer.pose)}; tracking from there"
+            )
 
     def _apply_pending_resets(self) -> None:
         with self._pending_lock:
@@ -321,6 +342,13 @@ class TrackerNode(Node):
         if now - self._last_log.get(kind, -LOG_INTERVAL_S) >= LOG_INTERVAL_S:
             self._last_log[kind] = now
             self.get_logger().warning(message)
+
+
+def _pose_text(T: np.ndarray) -> str:
+    """A pose as ``x y z (m), qx qy qz qw``, ROS order, for the log."""
+    pose = matrix_to_pose(T, rclpy_types())
+    p, q = pose.position, pose.orientation
+    return f"[{p.x:.4f} {p.y:.4f} {p.z:.4f} m, q {q.x:.4f} {q.y:.4f} {q.z:.4f} {q.w:.4f}]"
 
 
 def _resolve_device(name: str) -> str:

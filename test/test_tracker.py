@@ -69,7 +69,7 @@ def test_stride_gives_a_pose_for_every_kth_frame_paired_by_stamp(model) -> None:
 
 
 def test_poses_chain_the_networks_relative_poses(model) -> None:
-    tracker = Tracker(model, frame_stride=2)
+    tracker = Tracker(model, frame_stride=2, precision="fp32")  # the reference path, exactly
     results = [a for a in tracker.run(frames(list(range(7)))) if a.state is TrackState.TRACKING]
     keyframes = frames([0, 2, 4, 6])
     inputs = [torch.from_numpy(prepare_frame(rgb, (SIZE, SIZE)))[None] for rgb, _ in keyframes]

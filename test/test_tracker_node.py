@@ -201,7 +201,8 @@ def test_poses_path_odom_reset_and_initial_pose(checkpoint: Path, node_process: 
         assert spin_until(executor, lambda: counters().get("published") == "5", 5.0), counters()
         values = counters()
         assert values["received"] == "11" and values["bad"] == "2", values
-        assert values["bad_ImageEncodingError"] == "2"
+        assert values["bad_UnsupportedEncodingError"] == "1"
+        assert values["bad_TruncatedImageError"] == "1"
         assert int(values["processed"]) == 11 - 2 - int(values["dropped"])
         assert int(values["processed"]) == sum(
             int(values[k]) for k in ("skipped", "published", "lost", "reanchored", "out_of_order")

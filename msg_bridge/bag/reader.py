@@ -203,7 +203,7 @@ class BagSequence:
         pose_stamps: list[int] = []
         pose_values: list[np.ndarray] = []
         connections = image_connections + info_connections + pose_connections
-        for connection, log_time, raw in reader.messages(connections=connections):
+        for connection, log_time, raw in self._messages(reader, connections):
             if id(connection) in image_ids:
                 ordinal = same_time[1] + 1 if same_time[0] == log_time else 0
                 same_time = (log_time, ordinal)
@@ -256,6 +256,21 @@ class BagSequence:
         poses[valid] = values[nearest[valid]]
         return poses, valid
 
+    def _messages(self, reader: Reader, connections: list[Any], **window: int) -> Iterator[Any]:
+        """``reader.messages(connections, **window)``; damaged storage raises BagError."""
+        messages = reader.messages(connections, **window)
+        while True:
+            try:
+                item = next(messages)
+            except StopIteration:
+                return
+            except Exception as exc:  # rosbags' ReaderError, zstd and struct errors of bad chunks
+                raise BagError(
+                    f"{self.path}: cannot read the bag: damaged or truncated data "
+                    f"({type(exc).__name__}: {exc})"
+                ) from exc
+            yield item
+
     def _ensure_reader(self) -> Reader:
         """The open reader of this process (reopened after a fork, e.g. in DataLoader workers)."""
         if self._reader is None or self._reader_pid != os.getpid():
@@ -275,7 +290,7 @@ class BagSequence:
         stamp, log_time, ordinal = self._index[index]
         reader = self._ensure_reader()
         connections = [c for c in reader.connections if c.topic == self.image_topic]
-        messages = reader.messages(connections, start=log_time, stop=log_time + 1)
+        messages = self._messages(reader, connections, start=log_time, stop=log_time + 1)
         for seen, (connection, _, raw) in enumerate(messages):
             if seen == ordinal:
                 msg = self._deserialize(raw, connection, log_time)

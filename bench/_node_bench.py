@@ -1,0 +1,67 @@
+"""Shared set-up of the tracker_node benchmarks (bench/fuzz_node.py, bench/load_node.py).
+
+They drive the node with the test harness (test/node_harness.py and friends), so the benchmark
+measures exactly what the tests assert. Run them inside the overlay: ``source install/setup.bash``.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+TEST_DIR = Path(__file__).resolve().parents[1] / "test"
+
+
+def use_test_helpers() -> None:
+    """Make test/ importable and give this run its own ROS domain, localhost only."""
+    sys.path.insert(0, str(TEST_DIR))
+    os.environ.setdefault("ROS_DOMAIN_ID", str(random.SystemRandom().randrange(1, 230)))
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+
+
+@contextmanager
+def checkpoint_file(given: str | None) -> Iterator[Path]:
+    """``given``, or the tests' tiny random REMOTE checkpoint in a temporary folder."""
+    if given:
+        yield Path(given)
+        return
+    from node_harness import tiny_checkpoint
+
+    with tempfile.TemporaryDirectory() as folder:
+        yield tiny_checkpoint(Path(folder) / "tiny.pt")
+
+
+@dataclass
+class NodeRun:
+    """A tracker_node process, the test's link to it, and (after the run) how it ended."""
+
+    proc: subprocess.Popen
+    link: object
+    exit_code: int | None = None
+    log: str = ""
+
+
+@contextmanager
+def running_node(checkpoint: Path, params: list[str]) -> Iterator[NodeRun]:
+    """Start tracker_node with ``params``, yield once it is up; SIGINT it at the end."""
+    from node_harness import NodeLink, start_tracker_node
+    from ros_util import ros_node, stop
+
+    proc = start_tracker_node(checkpoint, *params)
+    run = NodeRun(proc, None)
+    try:
+        with ros_node("node_bench") as (node, executor):
+            run.link = NodeLink(node, executor)
+            if not run.link.wait_ready():
+                raise RuntimeError(f"tracker_node did not come up: {stop(proc)[1]}")
+            yield run
+    finally:
+        run.exit_code, run.log = stop(proc, signal.SIGINT)

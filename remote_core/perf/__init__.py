@@ -1,0 +1,28 @@
+"""Performance: run-time CPU feature detection, the optimised (bf16) inference path, timing.
+
+``prepare_for_inference`` is what the Tracker runs by default (``precision="auto"``); the
+``remote bench`` harness lives in ``remote_core.perf.bench``.
+"""
+
+from remote_core.perf.cpu import CpuInfo, cpu_info
+from remote_core.perf.inference import (
+    BF16_ISLANDS,
+    PRECISIONS,
+    Bf16Island,
+    PrecisionError,
+    bf16_is_fast,
+    prepare_for_inference,
+    resolve_precision,
+)
+
+__all__ = [
+    "BF16_ISLANDS",
+    "PRECISIONS",
+    "Bf16Island",
+    "CpuInfo",
+    "PrecisionError",
+    "bf16_is_fast",
+    "cpu_info",
+    "prepare_for_inference",
+    "resolve_precision",
+]

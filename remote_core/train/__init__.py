@@ -1,0 +1,1 @@
+"""Training: pair datasets, the pose-network training loop, DDP helpers, flow training."""

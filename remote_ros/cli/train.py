@@ -1,0 +1,309 @@
+"""`remote train`: train a pose network (REMOTE, a variant or a baseline) on bags or folders.
+
+Defaults are the paper's recipe (Adam, lr 1e-3 x0.98 per epoch, global batch 32, k = 4, 500
+epochs). Multi-process: the same command under ``torchrun --nproc_per_node N --no-python remote
+train ...`` (gloo on CPU, NCCL on GPU; the batch size stays global). See docs/training.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import fields
+
+from remote_ros.cli import UserError
+from remote_ros.cli._sources import open_sources
+
+_LOOP_OPTIONS = (
+    "epochs",
+    "batch_size",
+    "lr",
+    "lr_decay",
+    "adam_eps",
+    "loss_init_s_t",
+    "loss_init_s_q",
+    "stride",
+    "seed",
+    "workers",
+    "steps_per_epoch",
+    "val_every",
+    "best_metric",
+    "bf16",
+    "sync_batchnorm",
+    "freeze_batchnorm",
+    "grad_clip",
+    "time_limit_s",
+)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the `train` subcommand."""
+    p = subparsers.add_parser(
+        "train",
+        help="train a pose network on bags, dataset folders or simulated sequences",
+        description="Train REMOTE (or a variant/baseline) with the paper's recipe. DATA are "
+        "bag directories from `remote convert`, dataset folders (SimCol layout by default, "
+        "see --format) or sim:SEED:FRAMES[:SCENE[:WxH]] simulator specs. Writes last.pt, "
+        "best.pt, log.csv and curves_*.png into --out. Unset loop options take the paper's "
+        "defaults, or the checkpoint's values with --resume.",
+    )
+    p.add_argument("--data", nargs="+", required=True, metavar="DATA", help="training data")
+    p.add_argument(
+        "--val",
+        nargs="+",
+        default=[],
+        metavar="DATA",
+        help="validation data (the paper's metrics each --val-every epochs)",
+    )
+    p.add_argument(
+        "--format",
+        default="simcol",
+        help="reader for dataset folders (simcol, endoslam, nepose, tum; default simcol)",
+    )
+    p.add_argument(
+        "--config",
+        default="remote",
+        help="named config (see `remote model info --list`) or a YAML file",
+    )
+    p.add_argument(
+        "--input-size",
+        nargs=2,
+        type=int,
+        metavar=("H", "W"),
+        help="override the config's input size (pixels, multiples of 8)",
+    )
+    p.add_argument(
+        "--crop",
+        nargs=4,
+        type=int,
+        metavar=("X", "Y", "W", "H"),
+        help="crop of each native frame before resizing (pixels)",
+    )
+    p.add_argument("--out", default="runs/train", help="run directory (default runs/train)")
+    p.add_argument("--resume", metavar="CKPT", help="continue from a last.pt")
+    p.add_argument("--epochs", type=int, help="total epochs (default 500)")
+    p.add_argument("--batch-size", type=int, help="global batch size (default 32)")
+    p.add_argument("--lr", type=float, help="Adam learning rate (default 1e-3)")
+    p.add_argument("--lr-decay", type=float, help="lr factor per epoch (default 0.98)")
+    p.add_argument("--adam-eps", type=float, help="Adam's epsilon (default 1e-8, PyTorch's)")
+    p.add_argument("--loss-init", nargs=2, type=float, metavar=("S_T", "S_Q"),
+                   help="initial log-variances of the geometric loss (default 0 -3, the "
+                   "paper's; translations are in metres, so -6.91 -3 is the paper's 0 in mm)")
+    p.add_argument("--stride", type=int, help="frame stride k (default 4)")
+    p.add_argument("--seed", type=int, help="seed of init, shuffling, augmentation (default 0)")
+    p.add_argument("--workers", type=int, help="DataLoader worker processes (default 0)")
+    p.add_argument("--steps-per-epoch", type=int, help="cap on batches per epoch")
+    p.add_argument("--val-every", type=int, help="validate every N epochs (default 1)")
+    p.add_argument(
+        "--best-metric",
+        choices=("ATE", "RTE", "ROT", "loss"),
+        help="validation figure that picks best.pt (default ATE)",
+    )
+    p.add_argument(
+        "--jitter",
+        type=float,
+        default=0.1,
+        help="colour jitter strength for brightness/contrast/saturation/hue "
+        "(default 0.1; 0 turns augmentation off)",
+    )
+    p.add_argument(
+        "--bf16",
+        action="store_true",
+        default=None,
+        help="bfloat16 autocast (CPU with AMX/AVX512-BF16, or GPU)",
+    )
+    p.add_argument(
+        "--sync-batchnorm", action="store_true", default=None, help="SyncBatchNorm under torchrun"
+    )
+    p.add_argument(
+        "--freeze-batchnorm",
+        action="store_true",
+        default=None,
+        help="BatchNorm in eval mode (running statistics fixed)",
+    )
+    p.add_argument("--grad-clip", type=float, help="clip the gradient norm to this value")
+    p.add_argument(
+        "--time-limit",
+        type=float,
+        dest="time_limit_min",
+        metavar="MINUTES",
+        help="stop after the epoch that crosses this wall time",
+    )
+    p.add_argument(
+        "--flow-weights",
+        metavar="FILE",
+        help="FastFlowNet weights (from `remote train-flow` or upstream)",
+    )
+    p.add_argument(
+        "--shared-weights",
+        metavar="FILE",
+        help="ImageNet MambaOut-Tiny checkpoint for F_S (upstream mambaout_tiny.pth)",
+    )
+    p.add_argument(
+        "--train-flow-net",
+        action="store_true",
+        help="also train the built-in FastFlowNet (default: frozen, as the paper)",
+    )
+    p.add_argument(
+        "--cache-frames",
+        action="store_true",
+        help="keep preprocessed frames in memory after their first decode",
+    )
+    p.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
+    p.add_argument("--threads", type=int, metavar="N",
+                   help="torch CPU threads per process (default: torch's choice; 1 is much "
+                   "faster on a CPU shared with other busy processes)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def _loop_config(args: argparse.Namespace, saved: dict | None):
+    from remote_core.train.loop import TrainConfig
+
+    values = {f.name: getattr(TrainConfig(), f.name) for f in fields(TrainConfig)}
+    if saved:
+        values.update({k: v for k, v in saved.items() if k in values})
+    if args.time_limit_min is not None:
+        args.time_limit_s = args.time_limit_min * 60.0
+    else:
+        args.time_limit_s = None
+    if args.loss_init is not None:
+        args.loss_init_s_t, args.loss_init_s_q = args.loss_init
+    for name in _LOOP_OPTIONS:
+        value = getattr(args, name, None)
+        if value is not None:
+            values[name] = value
+    values["progress"] = not args.no_progress
+    try:
+        return TrainConfig(**values)
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
+
+
+def _model(args: argparse.Namespace):
+    from remote_core.models import build_model
+    from remote_core.models.checkpoint import CheckpointError, load_checkpoint
+    from remote_core.models.config import ConfigError, resolve_config
+
+    if args.resume:
+        try:
+            model, metadata = load_checkpoint(args.resume)
+        except CheckpointError as exc:
+            raise UserError(str(exc)) from exc
+        if "resume" not in metadata:
+            raise UserError(f"{args.resume}: no training state in this checkpoint (use a last.pt)")
+        return model, metadata
+    try:
+        config = resolve_config(args.config)
+        if args.input_size:
+            config = config.replace(input_size=tuple(args.input_size))
+    except ConfigError as exc:
+        raise UserError(str(exc)) from exc
+    return build_model(config), None
+
+
+def run(args: argparse.Namespace) -> int:
+    """Open the data, build or resume the model, train, report where the checkpoints are."""
+    import torch
+
+    from remote_core.train.augment import ColorJitter
+    from remote_core.train.distributed import init_distributed, shutdown_distributed
+    from remote_core.train.loop import Trainer, seed_everything
+    from remote_core.train.pairs import PairDataset
+    from remote_core.train.recipe import (
+        flow_networks,
+        freeze_modules,
+        load_flow_weights,
+        load_shared_extractor_weights,
+    )
+
+    if args.threads is not None:
+        if args.threads < 1:
+            raise UserError(f"--threads must be >= 1, got {args.threads}")
+        torch.set_num_threads(args.threads)
+    try:
+        ctx = init_distributed(args.device)
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
+    try:
+        seed_everything(args.seed if args.seed is not None else 0)
+        model, saved = _model(args)
+        config = _loop_config(args, (saved or {}).get("train_config"))
+        seed_everything(config.seed)
+        notes = []
+        try:
+            if args.flow_weights:
+                notes.append(load_flow_weights(model, args.flow_weights))
+            if args.shared_weights:
+                notes.append(load_shared_extractor_weights(model, args.shared_weights))
+        except ValueError as exc:
+            raise UserError(str(exc)) from exc
+        frozen = [] if args.train_flow_net else flow_networks(model)
+        frozen_count = freeze_modules(frozen)
+        crop = tuple(args.crop) if args.crop else (saved or {}).get("crop")
+        jitter = ColorJitter(*(4 * [args.jitter])) if args.jitter > 0 else None
+        train_sequences = open_sources(args.data, args.format)
+        val_sequences = open_sources(args.val, args.format) if args.val else []
+        try:
+            train_set = PairDataset(
+                train_sequences,
+                stride=config.stride,
+                input_size=model.config.input_size,
+                crop=crop,
+                jitter=jitter,
+                seed=config.seed,
+                cache_frames=args.cache_frames,
+            )
+        except ValueError as exc:
+            raise UserError(str(exc)) from exc
+        metadata = {
+            "data": list(args.data),
+            "val": list(args.val),
+            "data_format": args.format,
+            "crop": list(crop) if crop else None,
+            "jitter": args.jitter,
+            "flow_weights": args.flow_weights,
+            "shared_weights": args.shared_weights,
+            "flow_net_frozen": bool(frozen),
+            "notes": notes,
+        }
+        if ctx.is_main:
+            for note in notes:
+                print(f"remote train: {note}", file=sys.stderr)
+            print(
+                f"remote train: {model.config.name} at {model.config.input_size[0]}x"
+                f"{model.config.input_size[1]}, {len(train_set)} training pairs from "
+                f"{len(train_sequences)} sequence(s), {len(val_sequences)} validation "
+                f"sequence(s), {ctx.world_size} process(es) on {ctx.device}"
+                + (f", {frozen_count} flow parameters frozen" if frozen_count else ""),
+                file=sys.stderr,
+            )
+        try:
+            trainer = Trainer(
+                model,
+                train_set,
+                val_sequences,
+                config,
+                args.out,
+                ctx=ctx,
+                metadata=metadata,
+                resume_state=(saved or {}).get("resume"),
+                frozen=frozen,
+            )
+            result = trainer.fit()
+        except (ValueError, FloatingPointError) as exc:
+            raise UserError(str(exc)) from exc
+    finally:
+        shutdown_distributed(ctx)
+    if ctx.is_main:
+        best = (
+            f", best {config.best_metric} {result.best_value:.6g} at epoch {result.best_epoch}"
+            if result.best_value is not None
+            else ""
+        )
+        print(
+            f"remote train: {result.epochs_completed} epochs in {result.wall_time_s:.1f} s"
+            f"{best}; checkpoints in {args.out}",
+            file=sys.stderr,
+        )
+    return 0

@@ -1,0 +1,178 @@
+"""`remote bench` and its harness: timing statistics, peak memory, stages, the naive baseline,
+the node-overhead measurement through real rclpy messages, and the JSON report.
+
+Speed targets are not asserted here (they are what the benchmark measures on a quiet machine,
+docs/benchmarks.md); these tests check that every figure is measured and reported consistently.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+import torch
+
+from remote_core.geometry import vec_to_pose
+from remote_core.models import build_model, get_config
+from remote_core.models.checkpoint import save_checkpoint
+from remote_core.perf.bench import bench_model
+from remote_core.perf.stages import STAGES, naive_pair, stage_calls
+from remote_core.perf.timing import Timing, measure, merge, peak_rss_bytes, reset_peak_rss
+from remote_core.tracker import prepare_frame
+from remote_ros.cli import main
+from remote_ros.node_bench import node_overhead
+
+SIZE = 64
+
+
+@pytest.fixture(scope="module")
+def model() -> Iterator[torch.nn.Module]:
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    yield build_model(get_config("remote", input_size=(SIZE, SIZE))).eval()
+    torch.set_num_threads(threads)
+
+
+def frames(count: int = 2, height: int = 80, width: int = 96) -> list[np.ndarray]:
+    rng = np.random.default_rng(0)
+    return [rng.integers(20, 230, size=(height, width, 3), dtype=np.uint8) for _ in range(count)]
+
+
+def test_timing_order_statistics_and_merge() -> None:
+    timing = Timing(wall_s=(0.01, 0.02, 0.03, 0.04, 0.10), cpu_s=(0.01,) * 5)
+    assert timing.median_ms == pytest.approx(30.0)
+    assert timing.p90_ms == pytest.approx(76.0)  # linear interpolation between 40 and 100
+    assert timing.min_ms == pytest.approx(10.0)
+    assert timing.per_s == pytest.approx(1 / 0.03)
+    both = merge([timing, Timing((0.5,), (0.2,))])
+    assert len(both.wall_s) == 6 and both.median_ms == pytest.approx(35.0)
+    assert both.to_dict()["samples"] == 6
+
+
+def test_measure_runs_warmup_then_repeats_and_counts_cpu_time() -> None:
+    calls = []
+    timing = measure(lambda: calls.append(sum(range(200_000))), repeats=4, warmup=2)
+    assert len(calls) == 6 and len(timing.wall_s) == 4
+    assert all(c > 0 for c in timing.cpu_s) and all(w > 0 for w in timing.wall_s)
+    with pytest.raises(ValueError, match="repeats"):
+        measure(lambda: None, repeats=0)
+
+
+def test_peak_rss_sees_an_allocation_and_resets() -> None:
+    if not reset_peak_rss():
+        pytest.skip("this kernel does not let a process reset its peak RSS")
+    start = peak_rss_bytes()
+    block = np.ones(64 * 1024 * 1024, dtype=np.uint8)  # touched: resident
+    assert peak_rss_bytes() >= start + 60 * 1024 * 1024
+    del block
+    assert reset_peak_rss()
+    assert peak_rss_bytes() < start + 60 * 1024 * 1024
+
+
+def test_every_stage_runs_on_fp32_and_bf16_networks(model) -> None:
+    from remote_core.perf.inference import prepare_for_inference
+
+    prev, cur = frames()
+    for precision in ("fp32", "bf16"):
+        net, _ = prepare_for_inference(model, precision)
+        calls = stage_calls(net, prev, cur, torch.device("cpu"))
+        assert tuple(calls) == STAGES
+        with torch.inference_mode():
+            results = {name: call() for name, call in calls.items()}
+        assert results["preprocess"].shape == (1, 3, SIZE, SIZE)
+        assert results["flow_decode"].shape == (1, 2, SIZE, SIZE)
+        assert results["shared_extractor"].shape == (1, 192, SIZE // 8, SIZE // 8)
+        assert results["pose_decoder"].shape == (1, 7)
+        assert results["chaining"].shape == (4, 4)
+
+
+def test_stages_of_a_variant_without_flow_leave_the_flow_out() -> None:
+    net = build_model(get_config("remote-SC", input_size=(SIZE, SIZE))).eval()
+    calls = stage_calls(net, *frames(), torch.device("cpu"))
+    assert "flow_decode" not in calls and "joint_extractor" in calls
+    with torch.inference_mode():
+        assert calls["pose_decoder"]().shape == (1, 7)
+
+
+def test_naive_pair_is_the_fp32_forward_chained(model) -> None:
+    prev, cur = frames()
+    start = np.diag([1.0, 1.0, 1.0, 1.0])
+    start[:3, 3] = [0.1, 0.2, 0.3]
+    pose = naive_pair(model, start, prev, cur, torch.device("cpu"))
+    tensors = [torch.from_numpy(prepare_frame(f, (SIZE, SIZE)))[None] for f in (prev, cur)]
+    with torch.no_grad():
+        vector = model(*tensors)[0].double().numpy()
+    np.testing.assert_allclose(pose, start @ vec_to_pose(vector), atol=1e-9)
+
+
+def test_bench_model_resizes_a_checkpoint_with_its_weights(tmp_path, model) -> None:
+    path = tmp_path / "net.pt"
+    save_checkpoint(path, model, {"note": "test"})
+    resized, source = bench_model(path, (96, 128))
+    assert source == str(path) and resized.config.input_size == (96, 128)
+    assert all(torch.equal(a, b) for a, b in zip(resized.state_dict().values(),
+                                                  model.state_dict().values(), strict=True))
+    random_net, source = bench_model(None, (SIZE, SIZE))
+    assert source.startswith("random init") and random_net.config.name == "remote"
+
+
+def test_node_overhead_times_receive_and_publish_through_rclpy() -> None:
+    result = node_overhead(frames(1, 120, 160)[0], frame_stride=4, path_length=50, repeats=3,
+                           warmup=1)
+    assert result["frame_hw"] == [120, 160] and result["path_length"] == 50
+    receive, publish = result["receive_per_frame"], result["publish_per_pair"]
+    assert receive["samples"] == 3 and publish["samples"] == 3
+    assert result["overhead_per_pair_ms"] == pytest.approx(
+        4 * receive["median_ms"] + publish["median_ms"], abs=2e-3)
+
+
+def test_remote_bench_quick_reports_every_figure(tmp_path, capsys) -> None:
+    out = tmp_path / "bench" / "result.json"
+    code = main(["bench", "--quick", "--size", str(SIZE), str(SIZE), "--threads", "1",
+                 "--stride", "2", "--json", str(out)])
+    assert code == 0
+    result = json.loads(out.read_text())
+    assert result["pairs_per_s"] > 0 and result["baseline_pairs_per_s"] > 0
+    assert result["speedup"] == pytest.approx(
+        result["pairs_per_s"] / result["baseline_pairs_per_s"], rel=1e-2)
+    pipeline = result["pipeline"]
+    assert pipeline["input_size_hw"] == [SIZE, SIZE] and pipeline["threads"] == 1
+    assert pipeline["reuse_features"] and not result["baseline"]["reuse_features"]
+    assert pipeline["samples"] == 3 and pipeline["median_ms"] <= pipeline["p90_ms"]
+    stages = result["stages"]
+    assert set(stages) == {f"optimised_{pipeline['precision']}", "reference_fp32"}
+    assert all(set(timings) == set(STAGES) for timings in stages.values())
+    assert result["tvl1"]["size_hw"] == [SIZE, SIZE] and result["tvl1"]["median_ms"] > 0
+    node = result["node_overhead"]
+    assert node["frame_stride"] == 2 and node["frame_hw"] == [475, 475]
+    assert node["fraction_of_pair"] == pytest.approx(
+        node["overhead_per_pair_ms"] / pipeline["median_ms"], rel=1e-2)
+    assert result["memory"]["process_peak_rss_mb"] > 0
+    env = result["environment"]
+    assert env["torch"] == torch.__version__ and env["model"].startswith("random init")
+    assert len(env["load_average_before"]) == 3
+    printed = capsys.readouterr().out
+    assert "pairs/s" in printed and "speedup" in printed and "node overhead" in printed
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--threads", "0"], "--threads must be >= 1"),
+        (["--repeats", "0"], "--repeats must be >= 1"),
+        (["--checkpoint", "/nonexistent/net.pt"], "/nonexistent/net.pt"),
+    ],
+)
+def test_bad_options_exit_2_naming_them(args, message, capsys) -> None:
+    assert main(["bench", "--quick", *args]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_cuda_is_refused_where_there_is_none(capsys) -> None:
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    assert main(["bench", "--quick", "--device", "cuda"]) == 2
+    assert "CUDA is not available" in capsys.readouterr().err

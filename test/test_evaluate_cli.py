@@ -1,0 +1,123 @@
+"""`remote evaluate` end to end: simulate -> convert -> evaluate with a tiny random checkpoint."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from msg_bridge.bag import read_sequence
+from remote_core.evaluate import no_motion, track_sequence
+from remote_core.metrics import METRIC_NAMES, STATISTICS
+from remote_core.models import build_model, get_config
+from remote_core.models.checkpoint import save_checkpoint
+from remote_core.tracker import Tracker
+from remote_core.tum import read_tum
+
+
+def _remote(*args: str) -> subprocess.CompletedProcess:
+    remote = shutil.which("remote")
+    assert remote, "the `remote` command is not on PATH (source install/setup.bash)"
+    return subprocess.run([remote, *args], capture_output=True, text=True, timeout=240,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+
+
+@pytest.fixture(scope="module")
+def bag(tmp_path_factory):
+    root = tmp_path_factory.mktemp("evaluate")
+    sim = _remote("simulate", "--out", str(root / "sim"), "--frames", "17", "--size", "64", "64",
+                  "--seed", "5", "--quiet")
+    assert sim.returncode == 0, sim.stderr
+    done = _remote("convert", "--format", "simcol", str(root / "sim"), str(root / "bag"),
+                   "--quiet")
+    assert done.returncode == 0, done.stderr
+    return root / "bag"
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    torch.manual_seed(0)
+    model = build_model(get_config("remote-fc", input_size=(32, 32)))
+    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
+    save_checkpoint(path, model, {"frame_stride": 4})
+    return path
+
+
+def test_evaluate_writes_metrics_tum_plots_and_a_readable_result_bag(bag, checkpoint, tmp_path):
+    out = tmp_path / "out"
+    done = _remote("evaluate", str(bag), "--checkpoint", str(checkpoint), "--out", str(out),
+                   "--json", str(tmp_path / "m.json"), "--threads", "1")
+    assert done.returncode == 0, done.stderr
+    assert "ATE (cm)" in done.stdout  # the table in SimCol's native unit
+
+    metrics = json.loads((tmp_path / "m.json").read_text())
+    assert metrics == json.loads((out / "metrics.json").read_text())
+    for name in METRIC_NAMES:
+        assert set(metrics[name]) == set(STATISTICS)
+    assert metrics["frames"] == 5 and metrics["pairs"] == 4  # frames 0, 4, 8, 12, 16
+    assert metrics["protocol"] == "paper"
+
+    stamps, est = read_tum(out / "estimate.tum")
+    gt_stamps, gt = read_tum(out / "ground_truth.tum")
+    np.testing.assert_array_equal(stamps, gt_stamps)
+    sequence = read_sequence(bag)
+    np.testing.assert_array_equal(stamps, sequence.stamps_ns[::4])
+    np.testing.assert_allclose(gt, sequence.poses[::4], atol=1e-9)
+    np.testing.assert_allclose(est[0], gt[0], atol=1e-9)  # starts at the known initial pose
+    ate = np.linalg.norm(est[:, :3, 3] - gt[:, :3, 3], axis=1).mean()
+    assert metrics["ATE"]["mean"] == pytest.approx(ate, rel=1e-6)
+
+    run = json.loads((out / "run.json").read_text())
+    assert run["frame_stride"] == 4 and run["scored_frames"] == 5
+    travelled = np.linalg.norm(gt[:, :3, 3] - gt[0, :3, 3], axis=1).mean()
+    assert run["no_motion"]["ATE"]["mean"] == pytest.approx(travelled, rel=1e-6)
+    assert "ratio to no motion" in done.stdout
+
+    for name in ("trajectory_3d.png", "trajectory_views.png", "errors.png"):
+        image = cv2.imread(str(out / name))
+        assert image is not None and image.shape[0] > 100, name
+
+    mcap_files = list((out / "result_bag").glob("*.mcap"))
+    assert len(mcap_files) == 1 and (out / "result_bag" / "metadata.yaml").is_file()
+    seen: dict[str, list] = {}
+    with open(mcap_files[0], "rb") as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        for _, channel, message, ros_msg in reader.iter_decoded_messages():
+            seen.setdefault(channel.topic, []).append((message.log_time, ros_msg))
+    assert [t for t, _ in seen["/remote/pose"]] == list(stamps)
+    last_path = seen["/remote/path"][-1][1]
+    assert len(last_path.poses) == len(stamps)
+    position = seen["/remote/pose"][-1][1].pose.position
+    np.testing.assert_allclose([position.x, position.y, position.z], est[-1, :3, 3], atol=1e-9)
+    assert len(seen["/ground_truth/path"][-1][1].poses) == len(stamps)
+
+
+def test_offline_tracking_equals_the_tracker_and_no_motion_holds_the_start(bag, checkpoint):
+    from remote_core.models.checkpoint import load_checkpoint
+
+    sequence = read_sequence(bag)
+    model, _ = load_checkpoint(checkpoint)
+    trajectory = track_sequence(Tracker(model, frame_stride=4), sequence)
+    tracker = Tracker(model, frame_stride=4, initial_pose=sequence.poses[0])
+    direct = [a.pose for a in tracker.run((sequence.frame(i), int(s))
+                                          for i, s in enumerate(sequence.stamps_ns))]
+    np.testing.assert_array_equal(trajectory.estimate, np.stack(direct))
+    still = no_motion(sequence, 4)
+    np.testing.assert_array_equal(still.estimate, np.repeat(sequence.poses[:1], 5, axis=0))
+    assert still.metrics()["ATE"]["mean"] > 0
+
+
+def test_evaluate_reports_a_bad_checkpoint_in_one_line(bag, tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    done = _remote("evaluate", str(bag), "--checkpoint", str(bad), "--out", str(tmp_path / "o"))
+    assert done.returncode == 2
+    assert "bad.pt" in done.stderr and "Traceback" not in done.stderr

@@ -1,0 +1,124 @@
+"""The player or the tracker killed and restarted mid-bag: the other side carries on (issue 8).
+
+bag_player plays a 15 s camera bag to tracker_node (separate processes, real DDS). The player is
+SIGKILLed and started again from the bag's start: the node's time line goes back, it re-anchors
+after the next frame confirms the jump (pose held) and keeps publishing. Then the node is
+SIGKILLed and a new one started while the player plays on: the player finishes the bag normally,
+and the new node starts from its initial pose and says so (log line, diagnostics).
+"""
+
+from __future__ import annotations
+
+import re
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+from frame_publisher import synthetic_frame
+from node_harness import NodeLink, output_problems, start_tracker_node, tiny_checkpoint
+from ros_util import finish, ros_node, start, stop
+
+from msg_bridge.bag import BagWriter
+from msg_bridge.pose import pose_to_matrix
+from msg_bridge.stamp import NS_PER_S, stamp_to_ns
+from remote_core.geometry import make_pose
+
+FRAMES = 300
+PERIOD = 50_000_000
+BAG_START = 100 * NS_PER_S
+INITIAL = [0.1, 0.2, 0.3, 0.0, 0.0, 0.0, 1.0]
+NODE_PARAMS = ("frame_stride:=2", "diagnostics_period:=0.2",
+               "initial_pose:=[0.1, 0.2, 0.3, 0.0, 0.0, 0.0, 1.0]")
+
+
+def camera_bag(path: Path) -> Path:
+    with BagWriter(path) as bag:
+        for i in range(FRAMES):
+            stamp = BAG_START + i * PERIOD
+            bag.write_frame(stamp, synthetic_frame(i, 72, 96))
+            bag.write_pose(stamp, np.eye(4))
+    return path
+
+
+def player(bag: Path):
+    return start("bag_player", str(bag), "--topics", "/camera/image_raw",
+                 "--wait-for-subscribers", "1", "--wait-timeout", "60")
+
+
+@pytest.mark.slow
+@pytest.mark.e2e
+def test_player_and_tracker_killed_and_restarted_mid_bag(tmp_path: Path) -> None:
+    checkpoint = tiny_checkpoint(tmp_path / "tiny.pt")
+    bag = camera_bag(tmp_path / "bag")
+    initial = make_pose(np.eye(3), INITIAL[:3])
+    processes = []
+    try:
+        with ros_node("restart_test") as (node, executor):
+            link = NodeLink(node, executor)
+            first_node = start_tracker_node(checkpoint, *NODE_PARAMS)
+            processes.append(first_node)
+            assert link.wait_ready(), stop(first_node)[1]
+
+            def stamps() -> list[int]:
+                return [stamp_to_ns(m.header.stamp) for m in link.poses.messages]
+
+            first_player = player(bag)
+            processes.append(first_player)
+            # 3 s of the bag (30 poses at stride 2), so the restart is a jump back of > 1 s.
+            assert link.wait_for(lambda: len(stamps()) >= 30, 60.0), finish(first_player)[1]
+            first_player.kill()
+            finish(first_player)
+            link.spin(1.0)  # the frame in progress comes out
+            before_restart, poses_before_restart = stamps()[-1], len(stamps())
+            moved = pose_to_matrix(link.poses.messages[-1])
+            assert not np.allclose(moved, initial)
+
+            # The player again from the bag's start: time goes back; the node carries on.
+            second_player = player(bag)
+            processes.append(second_player)
+            replayed = lambda: stamps()[poses_before_restart:]  # noqa: E731
+            assert link.wait_for(lambda: sum(s < before_restart for s in replayed()) >= 5, 30.0)
+            assert link.wait_for(lambda: link.count("reanchored_time_jump") == 1, 5.0), str(
+                link.values()
+            )
+            resumed = link.poses.messages[poses_before_restart]
+            assert stamp_to_ns(resumed.header.stamp) < before_restart
+            held_step = np.linalg.norm(pose_to_matrix(resumed)[:3, 3] - moved[:3, 3])
+            assert held_step < 0.05, "the restarted bag did not continue from the held pose"
+            assert first_node.poll() is None
+
+            # The tracker killed and started again; the player plays on.
+            first_node.kill()
+            finish(first_node)
+            link.spin(1.0)  # what it sent before it died arrives
+            poses_of_first_node = len(link.poses.messages)
+            link.diagnostics.messages.clear()
+            second_node = start_tracker_node(checkpoint, *NODE_PARAMS)
+            processes.append(second_node)
+            assert link.wait_for(lambda: len(link.poses.messages) >= poses_of_first_node + 5,
+                                 60.0), stop(second_node)[1]
+            first_of_second = link.poses.messages[poses_of_first_node]
+            np.testing.assert_allclose(pose_to_matrix(first_of_second), initial, atol=1e-9)
+            restart_stamp = stamp_to_ns(first_of_second.header.stamp)
+            assert link.wait_for(
+                lambda: link.values().get("trajectory_start_ns") == str(restart_stamp), 5.0
+            ), link.values()
+            values = link.values()
+            assert float(values["uptime_s"]) < 60.0 and values["resets"] == "0"
+            assert values["initial_pose"].startswith("[0.1000 0.2000 0.3000 m")
+
+            code, player_log = finish(second_player, 60.0)
+            assert code == 0, player_log
+            assert "Traceback" not in player_log
+            checked, problems = output_problems(link)
+            assert problems == [] and checked > 0
+            code, log = stop(second_node, signal.SIGINT)
+    finally:
+        for proc in processes:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+    assert code == 0 and "Traceback" not in log, log
+    assert "starting from the initial pose [0.1000 0.2000 0.3000 m" in log
+    assert re.search(rf"first frame \(stamp {restart_stamp} ns\) is at the initial pose", log)
