@@ -238,6 +238,8 @@ def test_a_slow_node_drops_frames_and_says_so(checkpoint: Path, node_process: li
     proc = start_node(
         checkpoint,
         "qos:=reliable",
+        # A reader history that holds the whole burst: frames may only be dropped by the worker.
+        "qos_depth:=50",
         "frame_stride:=4",
         "pairing_tolerance:=10.0",
         f"processing_delay:={delay_s}",
