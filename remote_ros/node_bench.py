@@ -5,17 +5,21 @@ What ``tracker_node`` does besides running the Tracker, step for step as its cod
 * per received frame: rclpy's CDR deserialisation of the sensor_msgs/Image, then
   ``image_to_rgb`` and ``check_frame`` in the image callback (every frame is received, also
   the k-1 between keyframes);
-* per tracked pair: PoseStamped and Odometry (with covariance) from the 4x4 pose, the bounded
-  Path rebuilt from its deque, and the three publishes (serialisation into DDS, no
-  subscriber).
+* per tracked pair: PoseStamped and Odometry (with covariance) from the 4x4 pose, published;
+  and, when ~/path has a subscriber (the node skips it otherwise), the bounded Path rebuilt
+  from its deque and published. Both cases are timed; a subscriber in this process makes
+  the path's case real.
 
-``overhead_per_pair_ms`` = ``frame_stride`` x receive + publish: what the node adds to each
-pair, to compare with the pipeline's per-pair time.
+``overhead_per_pair_ms`` = ``frame_stride`` x receive + publish with the path subscribed (the
+worse case): what the node adds to each pair, to compare with the pipeline's per-pair time;
+``overhead_per_pair_no_path_ms`` the same without a path subscriber.
 """
 
 from __future__ import annotations
 
+import time
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -68,7 +72,7 @@ def node_overhead(
             maxlen=path_length,
         )
 
-        def publish() -> None:
+        def publish() -> None:  # tracker_node._publish, step for step
             pose_msg = matrix_to_pose_stamped(pose, 2, WORLD_FRAME, types)
             pose_pub.publish(pose_msg)
             odom_pub.publish(
@@ -76,21 +80,40 @@ def node_overhead(
                                    pose_covariance=covariance)
             )
             path.append(pose_msg)
-            message = PathMsg(header=make_header(2, WORLD_FRAME, types))
-            message.poses = list(path)
-            path_pub.publish(message)
+            if path_pub.get_subscription_count() > 0:
+                message = PathMsg(header=make_header(2, WORLD_FRAME, types))
+                message.poses = list(path)
+                path_pub.publish(message)
 
         received = measure(receive, repeats, warmup)
+        published_alone = measure(publish, repeats, warmup)
+        listener = node.create_subscription(PathMsg, "~/path", lambda _msg: None, 10)
+        if not _wait_for(lambda: path_pub.get_subscription_count() > 0):
+            raise RuntimeError("node overhead: the ~/path subscription never matched")
         published = measure(publish, repeats, warmup)
+        node.destroy_subscription(listener)
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)
-    per_pair = frame_stride * received.median_ms + published.median_ms
     return {
         "frame_hw": list(rgb.shape[:2]),
         "frame_stride": frame_stride,
         "path_length": path_length,
         "receive_per_frame": received.to_dict(),
         "publish_per_pair": published.to_dict(),
-        "overhead_per_pair_ms": round(per_pair, 3),
+        "publish_per_pair_no_path": published_alone.to_dict(),
+        "overhead_per_pair_ms": round(frame_stride * received.median_ms + published.median_ms,
+                                      3),
+        "overhead_per_pair_no_path_ms": round(
+            frame_stride * received.median_ms + published_alone.median_ms, 3),
     }
+
+
+def _wait_for(condition: Callable[[], bool], timeout_s: float = 10.0) -> bool:
+    """Poll ``condition`` until it holds (True) or ``timeout_s`` passes (False)."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True

@@ -130,7 +130,8 @@ class TrackerNode(Node):
         self.create_timer(self.settings.diagnostics_period, self._publish_diagnostics)
         self.get_logger().info(
             f"tracking {self._image_topic} with {self._checkpoint} on {self._tracker.device} "
-            f"(stride {self._tracker.frame_stride}, input {self._tracker.input_size} HxW); "
+            f"({self._tracker.precision}, stride {self._tracker.frame_stride}, "
+            f"input {self._tracker.input_size} HxW); "
             f"starting from the initial pose {_pose_text(self._tracker.initial_pose)}"
         )
 
@@ -326,9 +327,12 @@ class TrackerNode(Node):
             )
         )
         self._path.append(pose_msg)
-        path = PathMsg(header=make_header(answer.stamp_ns, world, self._types))
-        path.poses = list(self._path)
-        self._path_pub.publish(path)
+        # Converting the bounded path costs ~5 us per pose (docs/benchmarks.md, node overhead):
+        # only when someone would receive it (a volatile topic: no one else could).
+        if self._path_pub.get_subscription_count() > 0:
+            path = PathMsg(header=make_header(answer.stamp_ns, world, self._types))
+            path.poses = list(self._path)
+            self._path_pub.publish(path)
 
     def _pose_covariance(self, chain_length: int) -> np.ndarray:
         """6x6 covariance (x, y, z, rot x, rot y, rot z): per-pair variances times pairs."""

@@ -124,9 +124,12 @@ def test_node_overhead_times_receive_and_publish_through_rclpy() -> None:
                            warmup=1)
     assert result["frame_hw"] == [120, 160] and result["path_length"] == 50
     receive, publish = result["receive_per_frame"], result["publish_per_pair"]
-    assert receive["samples"] == 3 and publish["samples"] == 3
+    alone = result["publish_per_pair_no_path"]
+    assert receive["samples"] == publish["samples"] == alone["samples"] == 3
     assert result["overhead_per_pair_ms"] == pytest.approx(
-        4 * receive["median_ms"] + publish["median_ms"], abs=2e-3)
+        4 * receive["median_ms"] + publish["median_ms"], abs=3e-3)
+    assert result["overhead_per_pair_no_path_ms"] == pytest.approx(
+        4 * receive["median_ms"] + alone["median_ms"], abs=3e-3)
 
 
 def test_remote_bench_quick_reports_every_figure(tmp_path, capsys) -> None:

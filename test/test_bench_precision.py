@@ -9,6 +9,7 @@ shipped (trained) checkpoint when it is present.
 
 from __future__ import annotations
 
+import copy
 import itertools
 from collections.abc import Iterator
 
@@ -24,7 +25,9 @@ from remote_core.perf import inference
 from remote_core.perf.bench import bench_frames
 from remote_core.perf.inference import (
     Bf16Island,
+    Float32Island,
     PrecisionError,
+    fold_batchnorms,
     prepare_for_inference,
     resolve_precision,
 )
@@ -129,6 +132,31 @@ def test_fp32_is_the_model_itself_and_bf16_a_copy_that_leaves_it_alone(model) ->
     assert all(v.dtype == before[k].dtype and torch.equal(v, before[k])
                for k, v in model.state_dict().items())
     assert next(model.parameters()).dtype == torch.float32
+    attention = [m for m in fast.joint_extractor.modules() if isinstance(m, Float32Island)]
+    assert len(attention) == 7  # one per F_J BasicBlock, float32 weights exactly as trained
+    original = model.joint_extractor.layer1[0].attention.branches[0]
+    kept = fast.joint_extractor.block.layer1[0].attention.block.branches[0]
+    assert kept.alpha.dtype == torch.float32 and torch.equal(kept.alpha, original.alpha)
+    assert fast.joint_extractor.block.conv1.weight.dtype == torch.bfloat16
+
+
+@pytest.mark.parametrize(("name", "pairs"), [("remote", 16), ("remote-res", 26),
+                                             ("posenet-resnet18", 20), ("remote-fc", 16)])
+def test_batchnorm_folding_keeps_fp32_outputs(name, pairs, keyframes) -> None:
+    torch.manual_seed(1)
+    net = build_model(get_config(name, input_size=(SIZE, SIZE))).eval()
+    with torch.no_grad():  # non-trivial running statistics, as a trained net has
+        for bn in (m for m in net.modules() if isinstance(m, torch.nn.BatchNorm2d)):
+            bn.running_mean.uniform_(-0.5, 0.5)
+            bn.running_var.uniform_(0.5, 2.0)
+    folded = copy.deepcopy(net)
+    assert fold_batchnorms(folded) == pairs
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+    prev, cur = _inputs(keyframes[:2])
+    flow = torch.zeros(1, 2, SIZE, SIZE) if net.config.uses_flow and net.flow is None else None
+    with torch.inference_mode():
+        torch.testing.assert_close(folded(prev, cur, flow), net(prev, cur, flow),
+                                   atol=1e-5, rtol=1e-4)
 
 
 def test_correlation_warping_and_pose_output_stay_float32(model, keyframes) -> None:
@@ -220,5 +248,7 @@ def test_bf16_bounds_hold_for_the_shipped_checkpoint(keyframes) -> None:
         reference = torch.cat([trained(a, b) for a, b in pairs]).double().numpy()
         lowered = torch.cat([fast(a, b) for a, b in pairs]).double().numpy()
     translation, rotation = pose_errors(reference, lowered)
-    assert np.median(translation) < MAX_TRANSLATION_ERROR
-    assert np.median(rotation) < MAX_ROTATION_ERROR
+    # An interim 64x64 training checkpoint measured 0.7 % and 1.0 % at most (3.4 % rotation
+    # before the BatchNorms were folded into their convolutions).
+    assert translation.max() < MAX_TRANSLATION_ERROR, translation
+    assert rotation.max() < MAX_ROTATION_ERROR, rotation

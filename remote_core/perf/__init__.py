@@ -7,22 +7,28 @@
 from remote_core.perf.cpu import CpuInfo, cpu_info
 from remote_core.perf.inference import (
     BF16_ISLANDS,
+    FLOAT32_BLOCKS,
     PRECISIONS,
     Bf16Island,
+    Float32Island,
     PrecisionError,
     bf16_is_fast,
+    fold_batchnorms,
     prepare_for_inference,
     resolve_precision,
 )
 
 __all__ = [
     "BF16_ISLANDS",
+    "FLOAT32_BLOCKS",
     "PRECISIONS",
     "Bf16Island",
     "CpuInfo",
+    "Float32Island",
     "PrecisionError",
     "bf16_is_fast",
     "cpu_info",
+    "fold_batchnorms",
     "prepare_for_inference",
     "resolve_precision",
 ]

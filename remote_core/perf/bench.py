@@ -20,6 +20,7 @@
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -111,7 +112,9 @@ class _KeyframeFeed:
 class _NaiveFeed:
     """Calls the naive pair on consecutive frames, chaining poses like the tracker."""
 
-    def __init__(self, model: torch.nn.Module, frames: list[NDArray[np.uint8]], device):
+    def __init__(
+        self, model: torch.nn.Module, frames: list[NDArray[np.uint8]], device: torch.device
+    ):
         self.model, self.device = model, device
         self._pairs = itertools.cycle(list(itertools.pairwise([*frames, frames[0]])))
         self.pose = np.eye(4)
@@ -121,7 +124,10 @@ class _NaiveFeed:
         self.pose = naive_pair(self.model, self.pose, prev, cur, self.device)
 
 
-def _stage_timings(net, frames, device, repeats, warmup, sync) -> dict[str, dict]:
+def _stage_timings(
+    net: torch.nn.Module, frames: list[NDArray[np.uint8]], device: torch.device, repeats: int,
+    warmup: int, sync: Callable[[], None] | None,
+) -> dict[str, dict]:
     with torch.inference_mode():
         calls = stage_calls(net, frames[0], frames[1], device)
         return {
@@ -185,6 +191,7 @@ def run_pipeline_bench(
     size = tuple(reference.config.input_size)
     tvl1 = None
     if settings.tvl1_repeats > 0:
+        # The pair as the network sees it (input size), as uint8 RGB for OpenCV.
         small = [np.ascontiguousarray(
             (prepare_frame(f, size) * 255).round().astype(np.uint8).transpose(1, 2, 0))
             for f in frames[:2]]

@@ -4,13 +4,15 @@
 (``forward``, ``encode_frame``, ``predict_pair``) for the Tracker to run:
 
 * ``fp32``: the model itself, in eval mode on the device (the reference path).
-* ``bf16``: a copy in which the convolution and matrix-multiply blocks are *islands* run in
-  bfloat16 (weights converted once), each taking and returning float32 (`Bf16Island`). What
-  stays float32 is where precision matters and bf16 does not pay: input normalisation,
-  FastFlowNet's correlation, warping (its sampling coordinates reach 64 px, where bf16 steps
-  by 0.25 px) and coarse-to-fine flow sums, the flow -> image encoding, the cached features,
-  and the exp-map to a unit quaternion. Islands whose convolutions run faster on NHWC memory
-  are fed channels-last tensors (measured per block, docs/benchmarks.md).
+* ``bf16``: a copy whose BatchNorms are folded into their convolutions (`fold_batchnorms`)
+  and whose convolution and matrix-multiply blocks are *islands* run in bfloat16 (weights
+  converted once), each taking and returning float32 (`Bf16Island`). What stays float32 is
+  where precision matters and bf16 does not pay: input normalisation, FastFlowNet's
+  correlation, warping (its sampling coordinates reach 64 px, where bf16 steps by 0.25 px)
+  and coarse-to-fine flow sums, the flow -> image encoding, the cached features, and the
+  exp-map to a unit quaternion; inside F_J's island, its attention (`FLOAT32_BLOCKS`:
+  element-wise work, faster in float32 on a CPU). F_J, whose convolutions run faster on NHWC
+  memory, is fed channels-last tensors (measured, docs/benchmarks.md).
 * ``auto``: ``bf16`` where it is native and fast (a CPU with AMX or AVX-512 BF16, a CUDA device
   with bf16 support), else ``fp32``.
 
@@ -24,7 +26,9 @@ from typing import Any
 
 import torch
 from torch import Tensor, nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
+from remote_core.models.attention import MultiDimensionalAttention
 from remote_core.perf.cpu import cpu_info
 
 PRECISIONS = ("auto", "fp32", "bf16")
@@ -39,6 +43,15 @@ BF16_ISLANDS: tuple[tuple[str, bool], ...] = (
     *((f"flow.rconv{level}", False) for level in (2, 3, 4, 5, 6)),
     *((f"flow.decoder{level}", False) for level in (2, 3, 4, 5, 6)),
 )
+
+#: Blocks kept float32 inside a bf16 island: F_J's attention is element-wise work (pooling,
+#: sigmoid, products), which runs faster in float32 on a CPU, and more precisely.
+FLOAT32_BLOCKS: tuple[type[nn.Module], ...] = (MultiDimensionalAttention,)
+
+
+#: (convolution, the BatchNorm applied right after it) attribute pairs of a module, as
+#: ``remote_core.models.resnet`` names them (F_J, the "Res" F_S, the baselines' encoder).
+CONV_BN_PAIRS = (("conv1", "bn1"), ("conv2", "bn2"), ("downsample.0", "downsample.1"))
 
 
 class PrecisionError(ValueError):
@@ -83,16 +96,34 @@ def _cast(x: Any, dtype: torch.dtype, memory_format: torch.memory_format) -> Any
     return x
 
 
+class Float32Island(nn.Module):
+    """Runs ``block`` in float32 inside a bf16 island: bf16 in, bf16 out."""
+
+    def __init__(self, block: nn.Module):
+        super().__init__()
+        self.block = block.float()
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.block(x.float()).to(x.dtype)
+
+
 class Bf16Island(nn.Module):
     """Runs ``block`` in bfloat16: float32 tensors in, float32 tensors out.
 
-    ``block``'s weights are converted once (here, in place). ``channels_last`` feeds 4-D
-    inputs in NHWC memory order, which oneDNN's bf16 convolutions prefer.
+    ``block``'s weights are converted once (here, in place), except in its `FLOAT32_BLOCKS`,
+    which become `Float32Island`s. ``channels_last`` feeds 4-D inputs in NHWC memory order,
+    which oneDNN's bf16 convolutions prefer.
     """
 
     def __init__(self, block: nn.Module, channels_last: bool = False):
         super().__init__()
+        kept = {name: copy.deepcopy(child) for name, child in block.named_modules()
+                if name and isinstance(child, FLOAT32_BLOCKS)}
         self.block = block.to(torch.bfloat16)
+        for name, child in kept.items():  # the float32 originals, not bf16-rounded weights
+            parent_name, _, attribute = name.rpartition(".")
+            parent = self.block.get_submodule(parent_name) if parent_name else self.block
+            setattr(parent, attribute, Float32Island(child))
         self.memory_format = torch.channels_last if channels_last else torch.preserve_format
         if channels_last:
             self.block.to(memory_format=torch.channels_last)
@@ -112,6 +143,30 @@ def _parent(root: nn.Module, path: str) -> tuple[nn.Module, str] | None:
     return (parent, name) if isinstance(getattr(parent, name, None), nn.Module) else None
 
 
+def fold_batchnorms(root: nn.Module) -> int:
+    """Fold every eval-mode BatchNorm of `CONV_BN_PAIRS` into its convolution, in place.
+
+    The convolution takes the normalisation into its weights and bias (exact up to float
+    rounding) and the BatchNorm becomes an identity. In bf16 this matters for precision, not
+    just speed: a bf16 BatchNorm subtracts its running mean from activations already rounded
+    to 8 bits, and F_J's first BatchNorm then costs most of the bf16 path's rotation error.
+    Returns the number of pairs folded.
+    """
+    folded = 0
+    for module in list(root.modules()):
+        for conv_name, bn_name in CONV_BN_PAIRS:
+            conv_at, bn_at = _parent(module, conv_name), _parent(module, bn_name)
+            if conv_at is None or bn_at is None:
+                continue
+            (conv_parent, conv_attr), (bn_parent, bn_attr) = conv_at, bn_at
+            conv, bn = getattr(conv_parent, conv_attr), getattr(bn_parent, bn_attr)
+            if isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d):
+                setattr(conv_parent, conv_attr, fuse_conv_bn_eval(conv.eval(), bn.eval()))
+                setattr(bn_parent, bn_attr, nn.Identity())
+                folded += 1
+    return folded
+
+
 def prepare_for_inference(
     model: nn.Module, precision: str = "auto", device: str | torch.device = "cpu"
 ) -> tuple[nn.Module, str]:
@@ -125,6 +180,7 @@ def prepare_for_inference(
     if resolved == "fp32":
         return model.to(device).eval(), resolved
     net = copy.deepcopy(model).to(device).eval().requires_grad_(False)
+    fold_batchnorms(net)
     for path, channels_last in BF16_ISLANDS:
         found = _parent(net, path)
         if found is not None:

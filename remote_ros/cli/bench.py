@@ -41,9 +41,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="the optimised pipeline's arithmetic (auto: bf16 where native)",
     )
     parser.add_argument(
-        "--threads", type=int, metavar="N",
-        help="torch CPU threads of the optimised pipeline (default: torch's default; the "
-        "baseline always uses the default)",
+        "--threads", type=int, default=1, metavar="N",
+        help="torch CPU threads of the optimised pipeline (1: on shared cores more threads "
+        "stall at every op, docs/benchmarks.md); the baseline always uses torch's default",
     )
     parser.add_argument("--stride", type=int, default=4, metavar="K", help="frame stride k (4)")
     parser.add_argument("--repeats", type=int, metavar="N", help="timed pairs per round")
@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.device == "cuda" and not torch.cuda.is_available():
         raise UserError("--device cuda: CUDA is not available on this machine")
-    if args.threads is not None and args.threads < 1:
+    if args.threads < 1:
         raise UserError(f"--threads must be >= 1, got {args.threads}")
     if args.stride < 1:
         raise UserError(f"--stride must be >= 1, got {args.stride}")
@@ -167,8 +167,9 @@ def format_report(result: dict[str, Any]) -> str:
         f"node overhead: {node['overhead_per_pair_ms']:.2f} ms per pair "
         f"({100 * node['fraction_of_pair']:.1f}% of the pair; receive "
         f"{node['receive_per_frame']['median_ms']:.2f} ms x {node['frame_stride']} frames, "
-        f"publish {node['publish_per_pair']['median_ms']:.2f} ms with a "
-        f"{node['path_length']}-pose path)"
+        f"publish {node['publish_per_pair']['median_ms']:.2f} ms with a subscribed "
+        f"{node['path_length']}-pose path; {node['overhead_per_pair_no_path_ms']:.2f} ms "
+        "without a path subscriber)"
     )
     rss = memory["pipeline_peak_rss_mb"]
     lines.append(

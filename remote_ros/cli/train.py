@@ -262,10 +262,10 @@ def run(args: argparse.Namespace) -> int:
             "data_format": args.format,
             "crop": list(crop) if crop else None,
             "jitter": args.jitter,
-            "flow_weights": args.flow_weights,
-            "shared_weights": args.shared_weights,
+            "flow_weights": args.flow_weights or (saved or {}).get("flow_weights"),
+            "shared_weights": args.shared_weights or (saved or {}).get("shared_weights"),
             "flow_net_frozen": bool(frozen),
-            "notes": notes,
+            "notes": [*(saved or {}).get("notes", []), *notes],
         }
         if ctx.is_main:
             for note in notes:

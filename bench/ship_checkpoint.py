@@ -1,0 +1,44 @@
+"""Turn a training checkpoint into the shipped one: no optimiser state, float16 weights.
+
+    python bench/ship_checkpoint.py runs/ship/best.pt remote_ros/data/remote_sim.pt \
+        --note "see docs/results.md"
+
+The model config and the training metadata are kept (minus ``resume``, the optimiser /
+scheduler state that only ``--resume`` needs); ``shipped_from`` records the source file.
+Weights are stored as float16 (restored to float32 on load), which halves the file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from remote_core.models.checkpoint import load_checkpoint, save_checkpoint
+
+SIZE_LIMIT_BYTES = 32 * 1024 * 1024
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("source", help="a best.pt / last.pt from `remote train`")
+    parser.add_argument("target", help="where to write the shipped checkpoint")
+    parser.add_argument("--note", default="", help="free text stored as metadata['note']")
+    args = parser.parse_args(argv)
+    model, metadata = load_checkpoint(args.source)
+    metadata.pop("resume", None)
+    metadata["shipped_from"] = str(args.source)
+    if args.note:
+        metadata["note"] = args.note
+    path = save_checkpoint(args.target, model, metadata, half=True)
+    size = Path(path).stat().st_size
+    print(f"wrote {path}: {size / 1e6:.1f} MB ({model.config.name}, "
+          f"{metadata.get('epochs_completed')} epochs)")
+    if size > SIZE_LIMIT_BYTES:
+        print(f"warning: {path} is larger than {SIZE_LIMIT_BYTES} bytes", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

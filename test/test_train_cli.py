@@ -1,0 +1,83 @@
+"""`remote train` and `remote train-flow` through the command-line entry point, with errors.
+
+In-process (``remote_ros.cli.main``) to spare a torch start-up per case; `test_train_ddp.py`
+and `test_evaluate_cli.py` run the installed `remote` executable as a subprocess.
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import pytest
+import torch
+
+from remote_core.models.checkpoint import load_checkpoint
+from remote_ros.cli import main
+
+TINY = ["--config", "remote-fc", "--input-size", "32", "32", "--batch-size", "4",
+        "--steps-per-epoch", "1", "--threads", "1", "--no-progress"]
+
+
+@pytest.fixture(autouse=True)
+def restore_threads():
+    """The commands set torch's thread count (--threads 1); put it back afterwards."""
+    before = torch.get_num_threads()
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture
+def remote(capsys):
+    def run(*args: str) -> SimpleNamespace:
+        returncode = main(list(args))
+        captured = capsys.readouterr()
+        return SimpleNamespace(returncode=returncode, stdout=captured.out, stderr=captured.err)
+
+    return run
+
+
+def test_train_then_resume_extends_the_run(tmp_path, remote):
+    out = tmp_path / "run"
+    data = ["--data", "sim:41:13:colon:48x48", "--val", "sim:42:9:colon:48x48"]
+    done = remote("train", *data, *TINY, "--epochs", "1", "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    assert "1 epochs" in done.stderr and (out / "best.pt").is_file()
+    done = remote("train", *data, "--resume", str(out / "last.pt"), "--epochs", "2",
+                   "--threads", "1", "--no-progress", "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    _, metadata = load_checkpoint(out / "last.pt")
+    assert metadata["epochs_completed"] == 2
+    assert metadata["train_config"]["steps_per_epoch"] == 1  # kept from the checkpoint
+    assert len((out / "log.csv").read_text().splitlines()) == 3
+
+    refused = remote("train", *data, "--resume", str(out / "best.pt"), "--out", str(out))
+    assert refused.returncode == 2 and "last.pt" in refused.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--data", "no/such/folder"], "no such file"),
+        (["--data", "sim:1:x"], "sim"),
+        (["--data", "sim:1:5:colon:48x48", "--stride", "8"], "no pair at stride 8"),
+        (["--data", "sim:1:9:colon:48x48", "--config", "no-such-config"], "no-such-config"),
+    ],
+)
+def test_train_reports_bad_input_in_one_line(tmp_path, remote, args, message):
+    done = remote("train", *args, "--out", str(tmp_path / "o"), "--threads", "1")
+    assert done.returncode == 2, done.stderr
+    assert message in done.stderr
+
+
+def test_train_flow_pretrain_writes_weights_train_accepts(tmp_path, remote):
+    flow_out = tmp_path / "flow"
+    done = remote("train-flow", "--mode", "pretrain", "--data", "sim:43:9:colon:64x64",
+                   "--input-size", "32", "32", "--epochs", "1", "--batch-size", "2",
+                   "--steps-per-epoch", "2", "--threads", "1", "--no-progress",
+                   "--out", str(flow_out))
+    assert done.returncode == 0, done.stderr
+    assert (flow_out / "flow_best.pt").is_file()
+    done = remote("train", "--data", "sim:43:9:colon:64x64", *TINY, "--epochs", "1",
+                   "--flow-weights", str(flow_out / "flow_best.pt"), "--out", str(tmp_path / "r"))
+    assert done.returncode == 0, done.stderr
+    assert "loaded 104" in done.stderr
