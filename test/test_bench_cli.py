@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+import remote_ros.assets
 from remote_core.geometry import vec_to_pose
 from remote_core.models import build_model, get_config
 from remote_core.models.checkpoint import save_checkpoint
@@ -155,7 +157,12 @@ def test_remote_bench_quick_reports_every_figure(tmp_path, capsys) -> None:
         node["overhead_per_pair_ms"] / pipeline["median_ms"], rel=1e-2)
     assert result["memory"]["process_peak_rss_mb"] > 0
     env = result["environment"]
-    assert env["torch"] == torch.__version__ and env["model"].startswith("random init")
+    shipped = (Path(remote_ros.assets.__file__).parent / "data" / "remote_sim.pt").resolve()
+    assert env["torch"] == torch.__version__
+    if shipped.is_file():  # the bench times the shipped checkpoint when there is one
+        assert Path(env["model"]).resolve() == shipped
+    else:
+        assert env["model"].startswith("random init")
     assert len(env["load_average_before"]) == 3
     printed = capsys.readouterr().out
     assert "pairs/s" in printed and "speedup" in printed and "node overhead" in printed
