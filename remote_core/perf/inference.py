@@ -144,7 +144,8 @@ def _parent(root: nn.Module, path: str) -> tuple[nn.Module, str] | None:
 
 
 def fold_batchnorms(root: nn.Module) -> int:
-    """Fold every eval-mode BatchNorm of `CONV_BN_PAIRS` into its convolution, in place.
+    """Fold the BatchNorms of `CONV_BN_PAIRS` (their running statistics, as in eval mode) into
+    their convolutions, in place.
 
     The convolution takes the normalisation into its weights and bias (exact up to float
     rounding) and the BatchNorm becomes an identity. In bf16 this matters for precision, not
@@ -173,8 +174,8 @@ def prepare_for_inference(
     """The network the Tracker runs for ``model`` (a PoseNet), and the precision it runs at.
 
     ``precision`` is resolved by `resolve_precision`. ``fp32``: ``model`` itself, moved to
-    ``device`` and put in eval mode. ``bf16``: an eval-mode copy on ``device`` with
-    `BF16_ISLANDS` in bfloat16; ``model`` is left as it was.
+    ``device`` and put in eval mode. ``bf16``: an eval-mode copy on ``device``, its BatchNorms
+    folded, with `BF16_ISLANDS` in bfloat16; ``model`` is left as it was.
     """
     resolved = resolve_precision(precision, device)
     if resolved == "fp32":
