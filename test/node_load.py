@@ -48,6 +48,7 @@ class LoadResult:
     rss_mib: list[tuple[float, float]] = field(default_factory=list)
     """(seconds since the load phase began, node RSS MiB), about once a second."""
     last_sent_stamp_ns: int = 0
+    """Stamp of the last well-formed frame sent (a malformed one never gets a pose)."""
     last_pose_stamp_ns: int = 0
 
     @property
@@ -64,6 +65,7 @@ class LoadResult:
 class _Frames:
     def __init__(self) -> None:
         self.index = 0
+        self.last_good_stamp = 0
 
     def next(self, bad: bool = False) -> object:
         stamp = START_NS + self.index * PERIOD_NS
@@ -71,11 +73,9 @@ class _Frames:
         self.index += 1
         if bad:
             msg.data = bytes(msg.data)[: len(msg.data) // 2]
+        else:
+            self.last_good_stamp = stamp
         return msg
-
-    @property
-    def last_stamp(self) -> int:
-        return START_NS + (self.index - 1) * PERIOD_NS
 
 
 def measure_capacity_hz(link: NodeLink, frames: _Frames) -> float:
@@ -121,7 +121,7 @@ def run_load(
     seconds = time.monotonic() - began
     if not link.wait_settled():
         raise RuntimeError(f"the node did not account for every message: {link.values()}")
-    last_sent = frames.last_stamp
+    last_sent = frames.last_good_stamp
     link.wait_for(lambda: link.pose_arrivals and link.pose_arrivals[-1][0] == last_sent, 10.0)
     samples.append((time.monotonic() - began, rss_mib(pid)))
     counters = {key: link.count(key) - before[key] for key in COUNTERS}

@@ -154,3 +154,53 @@ def test_parse_sim_spec():
     for bad in ("sim:3", "sim:a:4", "sim:1:2:colon:12", "nosim:1:2"):
         with pytest.raises(ValueError, match="sim"):
             parse_sim_spec(bad)
+
+
+def test_mirrored_pairs_carry_the_mirrored_motion():
+    from remote_core.geometry import relative_pose, vec_to_pose
+    from remote_core.sim import exact_flow
+    from remote_core.train.augment import mirror_pose
+    from remote_core.train.sources import simulate_sequence
+
+    seq = simulate_sequence("sim:21:13:colon:64x64")
+    plain = PairDataset([seq], stride=4, input_size=(64, 64))
+    mirrored = PairDataset([seq], stride=4, input_size=(64, 64), mirror=True, seed=1)
+    seen = set()
+    for index in range(len(plain)):
+        a, b = plain[index], mirrored[index]
+        truth = relative_pose(seq.poses[int(a["prev_index"])], seq.poses[int(a["cur_index"])])
+        for axes in ("", "x", "y", "xy"):
+            if np.array_equal(_mirror(a["prev"].numpy(), axes), b["prev"].numpy()):
+                assert np.array_equal(_mirror(a["cur"].numpy(), axes), b["cur"].numpy())
+                seen.add(axes)
+                np.testing.assert_allclose(vec_to_pose(b["target"].double().numpy()),
+                                           mirror_pose(truth, axes), atol=1e-6)
+                break
+        else:
+            raise AssertionError(f"pair {index}: frame is not a mirror of the original")
+    assert len(seen) >= 3
+
+    # Geometry: the mirrored scene (depth flipped) moving by S T S gives exactly the flipped
+    # flow of the original (camera centred on the pixel grid, so flipping is a mirror).
+    depth = seq.depth(0)
+    K = np.array([[50.0, 0.0, 31.5], [0.0, 50.0, 31.5], [0.0, 0.0, 1.0]])
+    motion = relative_pose(seq.poses[0], seq.poses[8])
+    flow, valid = exact_flow(depth, np.eye(4), motion, K)
+    for axes in ("x", "y", "xy"):
+        flow_m, valid_m = exact_flow(_mirror(depth[None], axes)[0], np.eye(4),
+                                     mirror_pose(motion, axes), K)
+        expected = _mirror(flow.transpose(2, 0, 1), axes).copy()
+        for axis, channel in (("x", 0), ("y", 1)):
+            if axis in axes:
+                expected[channel] *= -1
+        np.testing.assert_allclose(flow_m.transpose(2, 0, 1), expected, atol=1e-4)
+        np.testing.assert_array_equal(valid_m, _mirror(valid[None], axes)[0])
+
+
+def _mirror(image: np.ndarray, axes: str) -> np.ndarray:
+    """[C, H, W] flipped left-right ("x") and/or up-down ("y")."""
+    if "x" in axes:
+        image = image[:, :, ::-1]
+    if "y" in axes:
+        image = image[:, ::-1, :]
+    return image

@@ -12,6 +12,13 @@ a numpy re-implementation (no torchvision) on float RGB images in [0, 1]:
 The same parameters are applied to both frames of a pair (``jitter_pair``), so the brightness
 constancy the flow and the pose cues rely on holds within a pair while the appearance varies
 between pairs. Poses are untouched by construction.
+
+Mirroring (``mirror_pose``) is the one geometric augmentation: flipping both frames left-right
+(and/or up-down) is what a mirrored scene would show, so the relative pose becomes S T S with
+S = diag(-1, 1, 1, 1) (or diag(1, -1, 1, 1)): a proper rigid motion again (t -> S t, R -> S R S).
+It is exact when the principal point is the image centre (the simulator's camera) and a close
+approximation otherwise. It balances the left/right and up/down (and roll) statistics of the
+training motion.
 """
 
 from __future__ import annotations
@@ -86,6 +93,19 @@ def apply_jitter(image: FloatImage, params: JitterParams) -> FloatImage:
         mix = (_YIQ_TO_RGB @ rotation @ _RGB_TO_YIQ).astype(np.float32)
         out = out @ mix.T
     return np.clip(out, 0.0, 1.0).astype(np.float32, copy=False)
+
+
+MIRROR_AXES = ("x", "y")
+
+
+def mirror_pose(T: NDArray[np.float64], axes: str) -> NDArray[np.float64]:
+    """Relative pose [4, 4] seen in frames mirrored along ``axes`` ("", "x", "y" or "xy"):
+    ``S @ T @ S`` with S negating the named camera axes."""
+    diagonal = np.ones(4)
+    for axis in axes:
+        diagonal[MIRROR_AXES.index(axis)] = -1.0
+    S = np.diag(diagonal)
+    return S @ T @ S
 
 
 def jitter_pair(

@@ -25,9 +25,9 @@ import torch
 from numpy.typing import NDArray
 from torch.utils.data import Dataset
 
-from remote_core.geometry import pose_to_vec, relative_pose
+from remote_core.geometry import pose_to_vec, relative_pose, vec_to_pose
 from remote_core.tracker import Crop, prepare_frame
-from remote_core.train.augment import ColorJitter, jitter_pair
+from remote_core.train.augment import MIRROR_AXES, ColorJitter, jitter_pair, mirror_pose
 
 #: Flow provider: (sequence index, frame i-k, frame i, prev uint8 RGB, cur uint8 RGB at input size)
 #: -> flow HxWx2 float32 in pixels at input size, from frame i-k to frame i.
@@ -69,7 +69,8 @@ class PairDataset(Dataset):
     ``input_size`` is (height, width) as ``RemoteConfig.input_size``; ``crop`` an optional
     (x, y, width, height) box in native pixels cut before resizing (the tracker's convention).
     ``cache_frames`` keeps each preprocessed frame in memory after its first decode (per process;
-    worker processes each keep their own).
+    worker processes each keep their own). ``mirror`` flips each pair left-right and up-down with
+    probability 1/2 each, with the target mirrored to match (``augment.mirror_pose``).
     """
 
     def __init__(
@@ -83,6 +84,7 @@ class PairDataset(Dataset):
         step: int = 1,
         flow_provider: FlowProvider | None = None,
         cache_frames: bool = False,
+        mirror: bool = False,
     ) -> None:
         self.sequences = list(sequences)
         self.stride = int(stride)
@@ -92,10 +94,10 @@ class PairDataset(Dataset):
         self.seed = int(seed)
         self.epoch = 0
         self.flow_provider = flow_provider
+        self.mirror = bool(mirror)
         self._cache: dict[tuple[int, int], NDArray[np.float32]] | None = (
             {} if cache_frames else None
         )
-        self._targets: dict[int, NDArray[np.float64]] = {}
         self.pairs: list[PairIndex] = []
         for s, seq in enumerate(self.sequences):
             poses = np.asarray(seq.poses, dtype=np.float64)
@@ -151,10 +153,19 @@ class PairDataset(Dataset):
                 prev.transpose(1, 2, 0), cur.transpose(1, 2, 0), self.jitter, rng
             )
             prev, cur = prev_hwc.transpose(2, 0, 1), cur_hwc.transpose(2, 0, 1)
+        target = self.target(index)
+        if self.mirror:
+            draw = np.random.default_rng([self.seed, self.epoch, index, 1]).random(2) < 0.5
+            axes = "".join(axis for axis, on in zip(MIRROR_AXES, draw, strict=True) if on)
+            if axes:
+                prev, cur = _mirror_image(prev, axes), _mirror_image(cur, axes)
+                target = pose_to_vec(mirror_pose(vec_to_pose(target), axes))
+                if flow is not None:
+                    flow = _mirror_flow(flow, axes)
         item = {
             "prev": torch.from_numpy(np.ascontiguousarray(prev)),
             "cur": torch.from_numpy(np.ascontiguousarray(cur)),
-            "target": torch.from_numpy(self.target(index).astype(np.float32)),
+            "target": torch.from_numpy(target.astype(np.float32)),
             "seq": torch.tensor(pair.seq),
             "prev_index": torch.tensor(pair.prev),
             "cur_index": torch.tensor(pair.cur),
@@ -162,6 +173,27 @@ class PairDataset(Dataset):
         if flow is not None:
             item["flow"] = torch.from_numpy(np.ascontiguousarray(flow.transpose(2, 0, 1)))
         return item
+
+
+def _mirror_image(image: NDArray[np.float32], axes: str) -> NDArray[np.float32]:
+    """[3, H, W] flipped left-right ("x") and/or up-down ("y")."""
+    if "x" in axes:
+        image = image[:, :, ::-1]
+    if "y" in axes:
+        image = image[:, ::-1, :]
+    return image
+
+
+def _mirror_flow(flow: NDArray[np.float32], axes: str) -> NDArray[np.float32]:
+    """HxWx2 flow (pixels) of the mirrored frames: flipped, with u and/or v negated."""
+    flow = flow.copy()
+    if "x" in axes:
+        flow = flow[:, ::-1]
+        flow[..., 0] *= -1.0
+    if "y" in axes:
+        flow = flow[::-1]
+        flow[..., 1] *= -1.0
+    return flow
 
 
 def _to_uint8(image: NDArray[np.float32]) -> NDArray[np.uint8]:

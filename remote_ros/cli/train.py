@@ -107,6 +107,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(default 0.1; 0 turns augmentation off)",
     )
     p.add_argument(
+        "--mirror",
+        action="store_true",
+        help="also mirror pairs left-right / up-down, targets mirrored to match (docs/training.md)",
+    )
+    p.add_argument(
         "--bf16",
         action="store_true",
         default=None,
@@ -253,6 +258,7 @@ def run(args: argparse.Namespace) -> int:
                 jitter=jitter,
                 seed=config.seed,
                 cache_frames=args.cache_frames,
+                mirror=args.mirror,
             )
         except ValueError as exc:
             raise UserError(str(exc)) from exc
@@ -262,6 +268,7 @@ def run(args: argparse.Namespace) -> int:
             "data_format": args.format,
             "crop": list(crop) if crop else None,
             "jitter": args.jitter,
+            "mirror": args.mirror,
             "flow_weights": args.flow_weights or (saved or {}).get("flow_weights"),
             "shared_weights": args.shared_weights or (saved or {}).get("shared_weights"),
             "flow_net_frozen": bool(frozen),
