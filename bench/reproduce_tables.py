@@ -126,6 +126,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--loss-init", nargs=2, type=float, default=(-6.91, -3.0))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--bf16", action="store_true")
+    parser.add_argument("--mirror", action="store_true",
+                        help="mirror augmentation (remote train --mirror) for every model")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--flow-weights", help="FastFlowNet weights for every model with flow")
     parser.add_argument("--tables", nargs="+", default=["comparison", "modalities", "components"],
@@ -145,7 +147,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"rendered {len(train)} training and {len(test)} held-out sequences in "
           f"{time.perf_counter() - started:.0f} s", file=sys.stderr)
     train_set = PairDataset(train, stride=4, input_size=tuple(args.input_size),
-                            jitter=ColorJitter(), seed=args.seed, cache_frames=True)
+                            jitter=ColorJitter(), seed=args.seed, cache_frames=True,
+                            mirror=args.mirror)
 
     results: dict[str, dict] = {}
     walls: dict[str, float] = {}
@@ -187,7 +190,9 @@ def main(argv: list[str] | None = None) -> int:
                                [(n, results[n]) for n in COMPONENTS]))
     total = time.perf_counter() - started
     footer = (f"Budget per learned model: {args.steps} steps of batch {args.batch_size} at "
-              f"{args.input_size[0]}x{args.input_size[1]}; {len(train)} training sequences x "
+              f"{args.input_size[0]}x{args.input_size[1]}"
+              f"{', mirror augmentation' if args.mirror else ''}; "
+              f"{len(train)} training sequences x "
               f"{args.train_frames} frames, {len(test)} held-out x {args.test_frames} frames "
               f"({results['no motion']['frames']} scored frames). Training wall time per model "
               "(s): " + ", ".join(f"{n} {w:.0f}" for n, w in walls.items())

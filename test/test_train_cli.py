@@ -80,4 +80,44 @@ def test_train_flow_pretrain_writes_weights_train_accepts(tmp_path, remote):
     done = remote("train", "--data", "sim:43:9:colon:64x64", *TINY, "--epochs", "1",
                    "--flow-weights", str(flow_out / "flow_best.pt"), "--out", str(tmp_path / "r"))
     assert done.returncode == 0, done.stderr
-    assert "loaded 104" in done.stderr
+    assert "loaded 104" in done.stderr and "random initialisation" not in done.stderr
+
+
+def _flow_state(model: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v for k, v in model.state_dict().items() if k.startswith("flow")}
+
+
+def test_init_starts_a_new_run_from_a_checkpoints_weights(tmp_path, remote):
+    data = ["--data", "sim:44:9:colon:48x48"]
+    first = remote("train", *data, *TINY, "--epochs", "1", "--train-flow-net",
+                   "--out", str(tmp_path / "a"))
+    assert first.returncode == 0, first.stderr
+    trained, _ = load_checkpoint(tmp_path / "a" / "last.pt")
+    fresh = remote("train", *data, *TINY, "--epochs", "1", "--out", str(tmp_path / "fresh"))
+    assert fresh.returncode == 0, fresh.stderr
+    assert "random initialisation" in fresh.stderr  # frozen flow net with no weights: warned
+    untrained, _ = load_checkpoint(tmp_path / "fresh" / "last.pt")
+
+    tail = TINY[5:]  # batch size, steps, threads, progress: no --config / --input-size
+    done = remote("train", *data, "--init", str(tmp_path / "a" / "last.pt"), *tail,
+                  "--epochs", "1", "--out", str(tmp_path / "b"))
+    assert done.returncode == 0, done.stderr
+    model, metadata = load_checkpoint(tmp_path / "b" / "last.pt")
+    assert metadata["init"] == str(tmp_path / "a" / "last.pt")
+    assert metadata["epochs_completed"] == 1
+    assert model.config.name == "remote-fc" and tuple(model.config.input_size) == (32, 32)
+    # The flow net is frozen in the new run, so it still holds the first run's trained weights,
+    # which differ from a fresh initialisation with the same seed.
+    flow, expected, initial = _flow_state(model), _flow_state(trained), _flow_state(untrained)
+    assert flow and all(torch.equal(flow[k], expected[k]) for k in flow)
+    assert any(not torch.equal(expected[k], initial[k]) for k in expected)
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [(["--resume", "x.pt"], "give one of them"), (["--config", "remote"], "drop --config")],
+)
+def test_init_refuses_conflicting_options(tmp_path, remote, extra, message):
+    done = remote("train", "--data", "sim:1:9:colon:48x48", "--init", "x.pt", *extra,
+                  "--out", str(tmp_path / "o"), "--threads", "1")
+    assert done.returncode == 2 and message in done.stderr, done.stderr

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 from dataclasses import fields
+from typing import Any
 
 from remote_ros.cli import UserError
 from remote_ros.cli._sources import open_sources
@@ -62,8 +63,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--config",
-        default="remote",
-        help="named config (see `remote model info --list`) or a YAML file",
+        help="named config (see `remote model info --list`) or a YAML file (default remote)",
     )
     p.add_argument(
         "--input-size",
@@ -81,6 +81,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", default="runs/train", help="run directory (default runs/train)")
     p.add_argument("--resume", metavar="CKPT", help="continue from a last.pt")
+    p.add_argument(
+        "--init",
+        metavar="CKPT",
+        help="start from this checkpoint's architecture and weights (e.g. the shipped one, "
+        "to fine-tune on your data) with a fresh optimiser and schedule",
+    )
     p.add_argument("--epochs", type=int, help="total epochs (default 500)")
     p.add_argument("--batch-size", type=int, help="global batch size (default 32)")
     p.add_argument("--lr", type=float, help="Adam learning rate (default 1e-3)")
@@ -185,11 +191,14 @@ def _loop_config(args: argparse.Namespace, saved: dict | None):
         raise UserError(str(exc)) from exc
 
 
-def _model(args: argparse.Namespace):
+def _model(args: argparse.Namespace) -> tuple[Any, dict | None, dict | None]:
+    """(model, metadata of the --resume checkpoint, metadata of the --init checkpoint)."""
     from remote_core.models import build_model
     from remote_core.models.checkpoint import CheckpointError, load_checkpoint
     from remote_core.models.config import ConfigError, resolve_config
 
+    if args.resume and args.init:
+        raise UserError("--resume continues a run and --init starts a new one: give one of them")
     if args.resume:
         try:
             model, metadata = load_checkpoint(args.resume)
@@ -197,14 +206,23 @@ def _model(args: argparse.Namespace):
             raise UserError(str(exc)) from exc
         if "resume" not in metadata:
             raise UserError(f"{args.resume}: no training state in this checkpoint (use a last.pt)")
-        return model, metadata
+        return model, metadata, None
+    if args.init:
+        if args.config or args.input_size:
+            raise UserError("--init takes the architecture and input size from the checkpoint: "
+                            "drop --config / --input-size")
+        try:
+            model, init_metadata = load_checkpoint(args.init)
+        except CheckpointError as exc:
+            raise UserError(str(exc)) from exc
+        return model.train(), None, init_metadata
     try:
-        config = resolve_config(args.config)
+        config = resolve_config(args.config or "remote")
         if args.input_size:
             config = config.replace(input_size=tuple(args.input_size))
     except ConfigError as exc:
         raise UserError(str(exc)) from exc
-    return build_model(config), None
+    return build_model(config), None, None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -232,7 +250,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from exc
     try:
         seed_everything(args.seed if args.seed is not None else 0)
-        model, saved = _model(args)
+        model, saved, initial = _model(args)
         config = _loop_config(args, (saved or {}).get("train_config"))
         seed_everything(config.seed)
         notes = []
@@ -245,6 +263,17 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(str(exc)) from exc
         frozen = [] if args.train_flow_net else flow_networks(model)
         frozen_count = freeze_modules(frozen)
+        flow_weights = (
+            args.flow_weights
+            or (saved or {}).get("flow_weights")
+            or (initial or {}).get("flow_weights")
+        )
+        if frozen and not flow_weights:
+            notes.append(
+                "warning: the built-in FastFlowNet is frozen at its random initialisation "
+                "(no --flow-weights): the optical-flow modality sees no real flow; pass "
+                "--flow-weights FILE (from `remote train-flow` or upstream) or --train-flow-net"
+            )
         crop = tuple(args.crop) if args.crop else (saved or {}).get("crop")
         jitter = ColorJitter(*(4 * [args.jitter])) if args.jitter > 0 else None
         train_sequences = open_sources(args.data, args.format)
@@ -269,7 +298,8 @@ def run(args: argparse.Namespace) -> int:
             "crop": list(crop) if crop else None,
             "jitter": args.jitter,
             "mirror": args.mirror,
-            "flow_weights": args.flow_weights or (saved or {}).get("flow_weights"),
+            "init": args.init or (saved or {}).get("init"),
+            "flow_weights": flow_weights,
             "shared_weights": args.shared_weights or (saved or {}).get("shared_weights"),
             "flow_net_frozen": bool(frozen),
             "notes": [*(saved or {}).get("notes", []), *notes],
