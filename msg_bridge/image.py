@@ -44,6 +44,12 @@ _FROM_RGB = {
     "mono8": cv2.COLOR_RGB2GRAY,
 }
 _COMPRESSED_EXTENSIONS = {"jpeg": ".jpg", "png": ".png"}
+MAX_DECODED_PIXELS = 50_000_000
+"""Largest width * height a compressed image may declare (an 8K frame is 33 Mpx): a small file
+whose header claims more (a decompression bomb) is refused before any pixel is allocated."""
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_JPEG_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+_JPEG_STANDALONE_MARKERS = frozenset(range(0xD0, 0xDA)) | {0x01}
 
 
 class ImageEncodingError(ValueError):
@@ -58,7 +64,8 @@ class UnsupportedEncodingError(ImageEncodingError):
 
 
 class ImageSizeError(ImageEncodingError):
-    """The sizes are inconsistent: zero width or height, or ``step`` smaller than a row."""
+    """The sizes are inconsistent (zero width or height, ``step`` smaller than a row), or a
+    compressed image declares more than MAX_DECODED_PIXELS pixels."""
 
 
 class TruncatedImageError(ImageEncodingError):
@@ -167,7 +174,8 @@ def rgb_to_image(
 def compressed_to_rgb(msg: Any) -> np.ndarray:
     """sensor_msgs/CompressedImage (jpeg or png, any backend) -> HxWx3 uint8 RGB.
 
-    Raises ImageEncodingError naming the format and size when the data does not decode.
+    Raises ImageEncodingError naming the format and size when the data does not decode, and
+    ImageSizeError, before decoding, when the header declares more than MAX_DECODED_PIXELS.
     """
     data = np.frombuffer(msg.data, dtype=np.uint8)
     if "compresseddepth" in msg.format.lower():
@@ -175,6 +183,12 @@ def compressed_to_rgb(msg: Any) -> np.ndarray:
             f"sensor_msgs/CompressedImage format {msg.format!r}: depth images are not supported"
         )
     what = f"sensor_msgs/CompressedImage (format {msg.format!r}, {data.size} bytes)"
+    declared = declared_size(data.tobytes()[:65536])
+    if declared is not None and declared[0] * declared[1] > MAX_DECODED_PIXELS:
+        raise ImageSizeError(
+            f"{what} declares {declared[0]}x{declared[1]} pixels, more than the "
+            f"{MAX_DECODED_PIXELS} this decoder accepts"
+        )
     try:
         rgb = cv2.imdecode(data, cv2.IMREAD_COLOR_RGB) if data.size else None
     except cv2.error as exc:  # e.g. a header claiming more pixels than OpenCV allows
@@ -183,6 +197,42 @@ def compressed_to_rgb(msg: Any) -> np.ndarray:
     if rgb is None:
         raise UndecodableImageError(f"{what} could not be decoded as jpeg or png")
     return rgb
+
+
+def declared_size(head: bytes) -> tuple[int, int] | None:
+    """(width, height) that a PNG's IHDR or a JPEG's SOF header declares, in pixels.
+
+    ``head`` is the start of the file (the JPEG frame header follows the metadata segments, so
+    pass enough of it: 64 KiB covers common EXIF blocks). None when neither header is found; the
+    decoder then has the last word on whether the data is an image.
+    """
+    if head.startswith(_PNG_SIGNATURE):
+        if len(head) >= 24 and head[12:16] == b"IHDR":
+            return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+        return None
+    if not head.startswith(b"\xff\xd8"):
+        return None
+    pos = 2
+    while pos + 4 <= len(head):
+        if head[pos] != 0xFF:
+            return None
+        marker = head[pos + 1]
+        if marker == 0xFF:  # fill byte before a marker
+            pos += 1
+            continue
+        if marker in _JPEG_STANDALONE_MARKERS:
+            pos += 2
+            continue
+        if marker in _JPEG_SOF_MARKERS:
+            if pos + 9 > len(head):
+                return None
+            height = int.from_bytes(head[pos + 5 : pos + 7], "big")
+            width = int.from_bytes(head[pos + 7 : pos + 9], "big")
+            return width, height
+        if marker == 0xDA:  # start of scan without a frame header
+            return None
+        pos += 2 + int.from_bytes(head[pos + 2 : pos + 4], "big")
+    return None
 
 
 def rgb_to_compressed(

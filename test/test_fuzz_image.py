@@ -115,6 +115,9 @@ def test_damaged_compressed_images_decode_or_raise_an_encoding_error(
         rgb = compressed_to_rgb(msg)
     except (UndecodableImageError, UnsupportedEncodingError):
         return
+    except ImageSizeError as exc:  # a flipped header byte can declare a huge image
+        assert "declares" in str(exc)
+        return
     assert rgb.ndim == 3 and rgb.shape[2] == 3 and rgb.dtype == np.uint8
     _check_decoded(rgb, rgb.shape[0], rgb.shape[1])
 

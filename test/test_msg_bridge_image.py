@@ -6,9 +6,12 @@ import numpy as np
 import pytest
 
 from msg_bridge.image import (
+    MAX_DECODED_PIXELS,
     SUPPORTED_ENCODINGS,
     ImageEncodingError,
+    ImageSizeError,
     compressed_to_rgb,
+    declared_size,
     image_to_rgb,
     rgb_to_compressed,
     rgb_to_image,
@@ -206,3 +209,34 @@ def test_undecodable_compressed_data_is_reported(types) -> None:
     )
     with pytest.raises(ImageEncodingError, match=r"depth images are not supported"):
         compressed_to_rgb(depth)
+
+
+@pytest.mark.parametrize("fmt", ["jpeg", "png"])
+def test_declared_size_reads_the_encoded_header(types, fmt: str) -> None:
+    msg = rgb_to_compressed(_rgb(37, 53), 0, "c", types, fmt)
+    assert declared_size(bytes(msg.data)) == (53, 37)
+    assert declared_size(b"not an image") is None
+    assert declared_size(bytes(msg.data)[:6]) is None
+
+
+def _claim_size(encoded: bytes, fmt: str, width: int, height: int) -> bytes:
+    """``encoded`` with its header rewritten to declare width x height pixels."""
+    data = bytearray(encoded)
+    if fmt == "png":
+        data[16:24] = width.to_bytes(4, "big") + height.to_bytes(4, "big")
+    else:
+        sof = data.index(b"\xff\xc0")
+        data[sof + 5 : sof + 9] = height.to_bytes(2, "big") + width.to_bytes(2, "big")
+    return bytes(data)
+
+
+@pytest.mark.parametrize("fmt", ["jpeg", "png"])
+def test_a_header_claiming_too_many_pixels_is_refused_before_decoding(types, fmt: str) -> None:
+    msg = rgb_to_compressed(_rgb(16, 16), 0, "c", types, fmt)
+    bomb = _claim_size(bytes(msg.data), fmt, 20_000, 20_000)
+    assert declared_size(bomb) == (20_000, 20_000) and MAX_DECODED_PIXELS < 20_000**2
+    msg = types.CompressedImage(
+        header=make_header(0, "c", types), format=fmt, data=types.uint8_array(bomb)
+    )
+    with pytest.raises(ImageSizeError, match=r"declares 20000x20000 pixels"):
+        compressed_to_rgb(msg)
