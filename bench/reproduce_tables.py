@@ -112,6 +112,44 @@ def _table(title: str, rows: list[tuple[str, dict]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def write_tables(
+    out: Path,
+    args: argparse.Namespace,
+    results: dict[str, dict],
+    walls: dict[str, float],
+    total_s: float,
+    counts: tuple[int, int],
+) -> str:
+    """Write tables.md / tables.json with every table whose models are all scored; returns the
+    markdown. Called after each model, so an interrupted run keeps what it finished."""
+    sections = []
+    if "comparison" in args.tables and all(n in results for n in COMPARISON):
+        rows = [(n, results[n]) for n in COMPARISON]
+        rows += [(VO_LABEL, results[VO_LABEL]), ("no motion", results["no motion"])]
+        sections.append(_table("Comparison (held-out simulator seeds)", rows))
+    if "modalities" in args.tables and all(n in results for n in MODALITIES):
+        label = {"remote": "remote (SCO)"}
+        sections.append(_table("Ablation: modalities",
+                               [(label.get(n, n), results[n]) for n in MODALITIES]))
+    if "components" in args.tables and all(n in results for n in COMPONENTS):
+        sections.append(_table("Ablation: F_S / F_J / F_P variants",
+                               [(n, results[n]) for n in COMPONENTS]))
+    footer = (f"Budget per learned model: {args.steps} steps of batch {args.batch_size} at "
+              f"{args.input_size[0]}x{args.input_size[1]}"
+              f"{', mirror augmentation' if args.mirror else ''}; "
+              f"{counts[0]} training sequences x "
+              f"{args.train_frames} frames, {counts[1]} held-out x {args.test_frames} frames "
+              f"({results['no motion']['frames']} scored frames). "
+              "Wall time (s; training, for VO its run): "
+              "(s): " + ", ".join(f"{n} {w:.0f}" for n, w in walls.items())
+              + f". Total {total_s:.0f} s.\n")
+    report = "\n".join(sections) + "\n" + footer
+    (out / "tables.md").write_text(report)
+    (out / "tables.json").write_text(json.dumps(
+        {"args": vars(args), "results": results, "wall_s": walls, "total_s": total_s}, indent=2))
+    return report
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--train-seeds", default="500-515")
@@ -168,6 +206,8 @@ def main(argv: list[str] | None = None) -> int:
         names = {"comparison": COMPARISON, "modalities": MODALITIES,
                  "components": COMPONENTS}[table]
         wanted += [n for n in names if n not in wanted]
+    report = write_tables(out, args, results, walls, time.perf_counter() - started,
+                          (len(train), len(test)))
     for name in wanted:
         model, wall = train_one(name, train_set, args, out)
         trajectories = [track_sequence(Tracker(model, frame_stride=4), seq) for seq in test]
@@ -175,32 +215,9 @@ def main(argv: list[str] | None = None) -> int:
         walls[name] = wall
         print(f"{name}: trained {args.steps} steps in {wall:.0f} s; ATE "
               f"{results[name]['ATE']['mean'] * 100:.3f} cm", file=sys.stderr)
-
-    sections = []
-    if "comparison" in args.tables:
-        rows = [(n, results[n]) for n in COMPARISON]
-        rows += [(VO_LABEL, results[VO_LABEL]), ("no motion", results["no motion"])]
-        sections.append(_table("Comparison (held-out simulator seeds)", rows))
-    if "modalities" in args.tables:
-        label = {"remote": "remote (SCO)"}
-        sections.append(_table("Ablation: modalities",
-                               [(label.get(n, n), results[n]) for n in MODALITIES]))
-    if "components" in args.tables:
-        sections.append(_table("Ablation: F_S / F_J / F_P variants",
-                               [(n, results[n]) for n in COMPONENTS]))
-    total = time.perf_counter() - started
-    footer = (f"Budget per learned model: {args.steps} steps of batch {args.batch_size} at "
-              f"{args.input_size[0]}x{args.input_size[1]}"
-              f"{', mirror augmentation' if args.mirror else ''}; "
-              f"{len(train)} training sequences x "
-              f"{args.train_frames} frames, {len(test)} held-out x {args.test_frames} frames "
-              f"({results['no motion']['frames']} scored frames). Training wall time per model "
-              "(s): " + ", ".join(f"{n} {w:.0f}" for n, w in walls.items())
-              + f". Total {total:.0f} s.\n")
-    (out / "tables.md").write_text("\n".join(sections) + "\n" + footer)
-    (out / "tables.json").write_text(json.dumps(
-        {"args": vars(args), "results": results, "wall_s": walls, "total_s": total}, indent=2))
-    print("\n".join(sections) + "\n" + footer)
+        report = write_tables(out, args, results, walls, time.perf_counter() - started,
+                              (len(train), len(test)))
+    print(report)
     return 0
 
 
