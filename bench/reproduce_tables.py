@@ -141,7 +141,7 @@ def write_tables(
               f"{args.train_frames} frames, {counts[1]} held-out x {args.test_frames} frames "
               f"({results['no motion']['frames']} scored frames). "
               "Wall time (s; training, for VO its run): "
-              "(s): " + ", ".join(f"{n} {w:.0f}" for n, w in walls.items())
+              + ", ".join(f"{n} {w:.0f}" for n, w in walls.items())
               + f". Total {total_s:.0f} s.\n")
     report = "\n".join(sections) + "\n" + footer
     (out / "tables.md").write_text(report)
