@@ -238,9 +238,12 @@ def test_reader_and_player_name_a_corrupt_chunk(
 
 
 _CONVERT_PAUSED_MID_WRITE = """
-import sys, threading
+import signal, sys, threading
 import remote_core.data.simcol as simcol
 from remote_ros.cli import main
+# A suite started in the background by a non-interactive shell hands its children SIGINT
+# ignored, and Python then installs no KeyboardInterrupt handler: restore the terminal's default.
+signal.signal(signal.SIGINT, signal.default_int_handler)
 read = simcol.read_rgb
 def read_and_pause(path):
     if path.name == "FrameBuffer_0004.png":
