@@ -183,7 +183,7 @@ def compressed_to_rgb(msg: Any) -> np.ndarray:
             f"sensor_msgs/CompressedImage format {msg.format!r}: depth images are not supported"
         )
     what = f"sensor_msgs/CompressedImage (format {msg.format!r}, {data.size} bytes)"
-    declared = declared_size(data.tobytes()[:65536])
+    declared = declared_size(data[:65536].tobytes())
     if declared is not None and declared[0] * declared[1] > MAX_DECODED_PIXELS:
         raise ImageSizeError(
             f"{what} declares {declared[0]}x{declared[1]} pixels, more than the "
