@@ -7,9 +7,12 @@ the channel count). FastFlowNet keeps 53 of the 81 displacements of the 9x9 wind
 "center-dense dilated" pattern; the channel order is the upstream one (row-major over dy, then
 dx, of the kept cells).
 
-Each displacement is one vectorised multiply-and-mean over batch, channels and pixels on a
-shifted view of the padded f2. That beats an unfold + batched matmul by 10-40x on CPU here
-(measured at the level-2 and level-3 sizes of a 256x256 input) and exports to ONNX as slices.
+Each displacement is one vectorised multiply-and-mean on a shifted view of the padded f2, both
+features moved to channels-last first so that the mean runs over the innermost axis. On one
+thread of an AVX-512 EPYC (`python bench/bench_correlation.py`, the level-2 and level-3 sizes of
+the flow network's 256x256 input) that takes ONNX Runtime from 26.2 to 5.0 ms at level 2 and
+from 15.2 to 2.5 ms at level 3 against the channels-first mean, torch from 5.5 to 3.7 and 2.3 to
+2.2 ms, with the same torch result bit for bit; an unfold + batched matmul was 10-40x slower.
 """
 
 from __future__ import annotations
@@ -53,10 +56,11 @@ def correlation(
         )
     r = max(max(abs(dy), abs(dx)) for dy, dx in displacements)
     height, width = f1.shape[-2:]
-    padded = F.pad(f2, (r, r, r, r))
+    f1_last = f1.permute(0, 2, 3, 1)
+    padded_last = F.pad(f2, (r, r, r, r)).permute(0, 2, 3, 1)
     return torch.stack(
         [
-            (f1 * padded[:, :, r + dy : r + dy + height, r + dx : r + dx + width]).mean(dim=1)
+            (f1_last * padded_last[:, r + dy : r + dy + height, r + dx : r + dx + width]).mean(-1)
             for dy, dx in displacements
         ],
         dim=1,
