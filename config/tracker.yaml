@@ -15,6 +15,10 @@ remote_tracker:
     # configure: CPU threads for inference; 0: auto (the free cores, timed 1 against N at
     # start-up)
     torch_threads: 0
+    # configure: keyframe pairs run at once on the CPU, one engine thread each, while the
+    # next frames come in (the same poses, published in order); 0: auto (the free cores at
+    # configure, 1 on a GPU); 1: one pair at a time on torch_threads threads
+    pair_workers: 0
     # configure: network arithmetic: auto (bf16 where the device has native bf16, else
     # fp32), fp32, bf16, int8 (backend onnxruntime)
     precision: "auto"

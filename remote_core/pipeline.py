@@ -22,17 +22,21 @@ tracker asks for is not the scheduled one: the waiting results are dropped, that
 the spot and the schedule is forked anew from the tracker. An error the schedule meets (a frame
 that is no image) is raised when the tracker itself reaches that frame, as without workers.
 
-Used by ``remote evaluate --workers`` and ``remote bench``; the node pushes frame by frame.
+`PairsInFlight` is the same for a live stream, one frame at a time: the tracker node feeds
+each frame as it arrives and publishes each answer as soon as its pair is done (in order), so a
+second core runs the next keyframe's pair while the first is still busy. `answers` is its
+offline loop. Used by ``remote evaluate --workers``, ``remote bench`` and the tracker node's
+``pair_workers``.
 """
 
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING, Any, Generic, TypeVar, cast
 
 import numpy as np
 import torch
@@ -44,6 +48,8 @@ from remote_core.tracker import TrackedPose, Tracker
 
 if TYPE_CHECKING:
     from remote_core.perf.inference import TrackerNetwork
+
+Tag = TypeVar("Tag")
 
 _NO_MOTION = torch.from_numpy(pose_to_vec(np.eye(4))).to(torch.float32)[None]
 
@@ -63,12 +69,18 @@ def answers(
             if answer is not None:
                 yield position, answer
         return
-    if not tracker.reuse_features or tracker.device.type != "cpu":
-        raise ValueError(
-            "workers > 1 needs a tracker on the CPU with reuse_features on, got "
-            f"device {tracker.device}, reuse_features {tracker.reuse_features}"
-        )
-    yield from _Pipeline(tracker, workers).run(frames)
+    with PairsInFlight[int](tracker, workers, depth=workers + 1) as pairs:
+        for position, (rgb, stamp_ns) in enumerate(frames):
+            pairs.push(rgb, stamp_ns, position)
+            while pairs.over_depth() or pairs.waiting > pairs.max_frames:
+                yield from _given(pairs.take_oldest())
+        while pairs.waiting:
+            yield from _given(pairs.take_oldest())
+
+
+def _given(answer: tuple[int, TrackedPose | None]) -> Iterator[tuple[int, TrackedPose]]:
+    if answer[1] is not None:
+        yield answer[0], answer[1]
 
 
 @dataclass
@@ -98,20 +110,25 @@ class _ScheduleNet:
 class _WorkerResults:
     """The tracker's network during a pipelined run: the scheduled pairs' results, in order."""
 
-    def __init__(self, net: Any, workers: int) -> None:
+    def __init__(self, net: Any, workers: int, on_done: Callable[[], None] | None) -> None:
         self.net = net
         self.pool = ThreadPoolExecutor(workers, thread_name_prefix="pair")
         self.queue: deque[_Pair] = deque()
         self.diverged = False
+        self.on_done = on_done
 
-    def submit(self, prev: Tensor, cur: Tensor) -> None:
+    def submit(self, prev: Tensor, cur: Tensor) -> _Pair:
         """Schedule the pair prev -> cur; the previous pair's new frame, if it is ``prev``,
         hands its encoding on."""
         before = self.queue[-1] if self.queue else None
         handed = before.cur_cache if before is not None and before.cur is prev else None
         pair = _Pair(prev, cur)
         pair.result = self.pool.submit(self._work, pair, handed)
+        if self.on_done is not None:
+            on_done = self.on_done
+            pair.result.add_done_callback(lambda _result: on_done())
         self.queue.append(pair)
+        return pair
 
     def _work(self, pair: _Pair, handed: Future[Any] | None) -> tuple[Tensor, Any]:
         with torch.inference_mode():
@@ -171,61 +188,137 @@ def _one_engine_thread(net: Any) -> Iterator[None]:
             net.set_threads(*engine)
 
 
-class _Pipeline:
-    """One pipelined pass of frames through a tracker (module docstring)."""
+@dataclass
+class _Waiting(Generic[Tag]):
+    """A frame pushed to the schedule, not yet through the tracker."""
 
-    def __init__(self, tracker: Tracker, workers: int) -> None:
+    tag: Tag
+    rgb: NDArray[np.uint8]
+    stamp_ns: int
+    planned: bool
+    """False when the schedule's push raised (the tracker will raise it itself)."""
+    pairs: list[_Pair]
+    """The pairs the schedule asked for at this frame (none between keyframes)."""
+
+    def ready(self) -> bool:
+        """True when the tracker can take this frame without waiting for a worker."""
+        return all(p.result is not None and p.result.done() for p in self.pairs)
+
+
+class PairsInFlight(Generic[Tag]):
+    """``tracker`` with its keyframe pairs on ``workers`` threads (module docstring), fed one
+    frame at a time; each frame carries a ``tag`` (the caller's: a position, a message's
+    header) that comes back with its answer.
+
+    ``push`` schedules a frame and returns at once; ``take_oldest`` gives the oldest frame's
+    answer, waiting for its pair unless `oldest_ready`: answers come in the order pushed.
+    ``depth`` is the number of scheduled pairs `over_depth` allows (default ``workers``: one
+    per worker, so no pair waits for a thread). ``on_done`` is called (on a worker thread) when
+    any pair is done, so a caller waiting for frames can wake up. While it is open the
+    tracker's network is replaced and each engine runs one thread; ``close`` (or the ``with``
+    block's end) restores both. After changing the tracker (``reset``, its frame check), call
+    `restart_schedule`. ValueError unless the tracker reuses features on the CPU.
+    """
+
+    def __init__(
+        self,
+        tracker: Tracker,
+        workers: int,
+        depth: int | None = None,
+        on_done: Callable[[], None] | None = None,
+    ) -> None:
+        if workers < 2:
+            raise ValueError(f"PairsInFlight: workers must be >= 2, got {workers}")
+        if not tracker.reuse_features or tracker.device.type != "cpu":
+            raise ValueError(
+                "workers > 1 needs a tracker on the CPU with reuse_features on, got "
+                f"device {tracker.device}, reuse_features {tracker.reuse_features}"
+            )
         self.tracker = tracker
+        self.workers = workers
         self.net = tracker.model
-        self.results = _WorkerResults(self.net, workers)
-        self.depth = workers + 1
-        """Scheduled pairs the tracker may be behind by."""
+        self.depth = workers if depth is None else depth
         self.max_frames = self.depth * (tracker.frame_stride + 2) + 1
         """Frames the tracker may be behind by (frames between keyframes included)."""
-        self.behind: deque[tuple[int, NDArray[np.uint8], int, bool]] = deque()
-        """(position, rgb, stamp ns, whether the schedule took it) not yet pushed."""
-        self.schedule = _ScheduleNet()
-        self.fork = tracker.fork(_as_network(self.schedule))
+        self._results = _WorkerResults(self.net, workers, on_done)
+        self._waiting: deque[_Waiting[Tag]] = deque()
+        self._schedule = _ScheduleNet()
+        self._fork = tracker.fork(_as_network(self._schedule))
+        self._stack = ExitStack()
+        self._stack.enter_context(_one_engine_thread(self.net))
+        self._stack.callback(self._results.pool.shutdown, cancel_futures=True)
+        self._stack.callback(self._results.drop)
+        self._stack.callback(setattr, tracker, "model", self.net)
+        tracker.model = _as_network(self._results)
 
-    def run(
-        self, frames: Iterable[tuple[NDArray[np.uint8], int]]
-    ) -> Iterator[tuple[int, TrackedPose]]:
-        with ExitStack() as stack:
-            stack.enter_context(_one_engine_thread(self.net))
-            stack.callback(self.results.pool.shutdown, cancel_futures=True)
-            stack.callback(self.results.drop)
-            stack.callback(setattr, self.tracker, "model", self.net)
-            self.tracker.model = _as_network(self.results)
-            for position, (rgb, stamp_ns) in enumerate(frames):
-                self.behind.append((position, rgb, stamp_ns, self._plan(rgb, stamp_ns)))
-                while len(self.results.queue) > self.depth or len(self.behind) > self.max_frames:
-                    yield from self._catch_up()
-            while self.behind:
-                yield from self._catch_up()
+    def __enter__(self) -> PairsInFlight[Tag]:
+        return self
 
-    def _plan(self, rgb: NDArray[np.uint8], stamp_ns: int) -> bool:
-        """Push one frame through the schedule fork and submit the pair it asked for; False
-        when the push raised (the tracker will raise it itself)."""
-        try:
-            self.fork.push(rgb, stamp_ns)
-        except Exception:
-            return False
-        for prev, cur in self.schedule.asked:
-            self.results.submit(prev, cur)
-        self.schedule.asked.clear()
-        return True
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
 
-    def _catch_up(self) -> Iterator[tuple[int, TrackedPose]]:
-        """Push the oldest waiting frame through the tracker; fork the schedule anew when the
+    def close(self) -> None:
+        """Drop what is scheduled, stop the workers, give the tracker its network back."""
+        self._stack.close()
+
+    @property
+    def waiting(self) -> int:
+        """Frames pushed whose answers have not been taken."""
+        return len(self._waiting)
+
+    def over_depth(self) -> bool:
+        """True when more than ``depth`` scheduled pairs wait for the tracker."""
+        return len(self._results.queue) > self.depth
+
+    def observe_stamp(self, stamp_ns: int) -> None:
+        """`Tracker.observe_stamp` for the tracker and its schedule (thread-safe)."""
+        self.tracker.observe_stamp(stamp_ns)
+        self._fork.observe_stamp(stamp_ns)
+
+    def push(self, rgb: NDArray[np.uint8], stamp_ns: int, tag: Tag) -> None:
+        """Schedule one frame (HxWx3 uint8 RGB, stamp ns): its pair, if it makes one, starts
+        on a free worker."""
+        self._waiting.append(_Waiting(tag, rgb, stamp_ns, *self._plan(rgb, stamp_ns)))
+
+    @property
+    def oldest_tag(self) -> Tag:
+        """The tag of the oldest waiting frame (IndexError when none waits)."""
+        return self._waiting[0].tag
+
+    def oldest_ready(self) -> bool:
+        """True when the oldest waiting frame's pairs are done (`take_oldest` will not wait)."""
+        return bool(self._waiting) and self._waiting[0].ready()
+
+    def take_oldest(self) -> tuple[Tag, TrackedPose | None]:
+        """Push the oldest waiting frame through the tracker (waiting for its pair): ``(tag,
+        answer)``; raises what ``tracker.push`` raises. The schedule is forked anew when the
         tracker left it (an output that was not finite, a frame the schedule failed on)."""
-        position, rgb, stamp_ns, planned = self.behind.popleft()
-        answer = self.tracker.push(rgb, stamp_ns)
-        if self.results.diverged or not planned:
-            self.results.drop()
-            self.results.diverged = False
-            self.schedule = _ScheduleNet()
-            self.fork = self.tracker.fork(_as_network(self.schedule))
-            for i, (pos, frame, stamp, _) in enumerate(self.behind):
-                self.behind[i] = (pos, frame, stamp, self._plan(frame, stamp))
-        if answer is not None:
-            yield position, answer
+        frame = self._waiting.popleft()
+        try:
+            answer = self.tracker.push(frame.rgb, frame.stamp_ns)
+        finally:
+            if self._results.diverged or not frame.planned:
+                self.restart_schedule()
+        return frame.tag, answer
+
+    def restart_schedule(self) -> None:
+        """Drop every scheduled pair and fork the schedule anew from the tracker's state; the
+        frames still waiting are scheduled again."""
+        self._results.drop()
+        self._results.diverged = False
+        self._schedule = _ScheduleNet()
+        self._fork = self.tracker.fork(_as_network(self._schedule))
+        for frame in self._waiting:
+            frame.planned, frame.pairs = self._plan(frame.rgb, frame.stamp_ns)
+
+    def _plan(self, rgb: NDArray[np.uint8], stamp_ns: int) -> tuple[bool, list[_Pair]]:
+        """Push one frame through the schedule fork and submit the pairs it asked for; False
+        when the push raised."""
+        try:
+            self._fork.push(rgb, stamp_ns)
+        except Exception:
+            self._schedule.asked.clear()
+            return False, []
+        pairs = [self._results.submit(prev, cur) for prev, cur in self._schedule.asked]
+        self._schedule.asked.clear()
+        return True, pairs

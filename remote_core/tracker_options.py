@@ -32,13 +32,14 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
 from numpy.typing import ArrayLike
 
 from remote_core.frames import CropSpec, FrameCheck, parse_crop
+from remote_core.models.remote import PoseNet, at_input_size
 from remote_core.perf.backends import (
     check_backend,
     check_backend_precision,
@@ -49,9 +50,6 @@ from remote_core.perf.backends import (
 )
 from remote_core.perf.inference import PRECISIONS
 from remote_core.tracker import Tracker
-
-if TYPE_CHECKING:
-    from remote_core.models.remote import PoseNet
 
 CHECKPOINT_KEYS = ("frame_stride", "crop")
 """The checkpoint metadata entries that set tracker options (same names as the options)."""
@@ -275,6 +273,8 @@ class TrackerOptions:
         (a ValueError) for a backend or precision the device cannot run.
         """
         threads = start_threads(self.threads)
+        if self.input_size is not None:
+            model = at_input_size(model, self.input_size)
         net, backend = prepare_backend(
             model, self.backend, self.precision, device, threads, self.frame_stride, self.crop
         )

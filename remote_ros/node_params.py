@@ -98,6 +98,14 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         int_range=(0, 256),
     ),
     ParamSpec(
+        "pair_workers",
+        0,
+        "keyframe pairs run at once on the CPU, one engine thread each, while the next frames "
+        "come in (the same poses, published in order); 0: auto (the free cores at configure, "
+        "1 on a GPU); 1: one pair at a time on torch_threads threads",
+        int_range=(0, 64),
+    ),
+    ParamSpec(
         "precision",
         "auto",
         "network arithmetic: auto (bf16 where the device has native bf16, else fp32), fp32 "
@@ -328,6 +336,8 @@ class NodeSettings:
     checkpoint: str
     device: str
     torch_threads: int
+    """0: auto."""
+    pair_workers: int
     """0: auto."""
     precision: str
     backend: str

@@ -3,7 +3,7 @@
 The executor's image callback puts each message into a `LatestSlot`; the worker takes whatever
 is newest when it is free. A message that is replaced before the worker took it is dropped and
 counted by the caller (``put`` says so), so the backlog is at most one message however slow the
-worker is.
+worker is. ``poke`` wakes the worker without a message (a keyframe pair in flight is done).
 """
 
 from __future__ import annotations
@@ -16,12 +16,18 @@ Item = TypeVar("Item")
 
 
 class LatestSlot(Generic[Item]):
-    """A single-slot mailbox: ``put`` replaces, ``take`` waits for an item or ``close``."""
+    """A single-slot mailbox: ``put`` replaces, ``take`` waits for an item, a ``poke`` or
+    ``close``."""
 
     def __init__(self) -> None:
         self._condition = threading.Condition()
         self._item: Item | None = None
+        self._poked = False
         self._closed = False
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
 
     def put(self, item: Item) -> bool:
         """Store ``item``; True when it replaced an item the worker had not taken (a drop)."""
@@ -31,11 +37,19 @@ class LatestSlot(Generic[Item]):
             self._condition.notify()
             return replaced
 
-    def take(self) -> Item | None:
-        """The newest item, waiting until there is one; None once the slot is closed."""
+    def poke(self) -> None:
+        """Make the waiting (or the next) ``take`` return, with no item if none is there."""
         with self._condition:
-            while self._item is None and not self._closed:
+            self._poked = True
+            self._condition.notify()
+
+    def take(self) -> Item | None:
+        """The newest item, waiting until there is one or a ``poke``; None after a poke with no
+        item, and once the slot is closed (see ``closed``)."""
+        with self._condition:
+            while self._item is None and not self._poked and not self._closed:
                 self._condition.wait()
+            self._poked = False
             if self._closed:
                 return None
             item, self._item = self._item, None
@@ -49,12 +63,15 @@ class LatestSlot(Generic[Item]):
 
 
 class SlotWorker(Generic[Item]):
-    """One thread that calls ``handle(item)`` for each item it takes from ``slot``.
+    """One thread that calls ``handle(item)`` for each item it takes from ``slot``, and
+    ``handle(None)`` after a poke that brought none.
 
     ``handle`` must not raise: the node catches and counts its errors per message.
     """
 
-    def __init__(self, slot: LatestSlot[Item], handle: Callable[[Item], None], name: str) -> None:
+    def __init__(
+        self, slot: LatestSlot[Item], handle: Callable[[Item | None], None], name: str
+    ) -> None:
         self._slot = slot
         self._handle = handle
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
@@ -69,5 +86,8 @@ class SlotWorker(Generic[Item]):
             self._thread.join(timeout_s)
 
     def _run(self) -> None:
-        while (item := self._slot.take()) is not None:
+        while True:
+            item = self._slot.take()
+            if self._slot.closed:
+                return
             self._handle(item)

@@ -9,7 +9,12 @@ publishes ``~/pose`` (PoseStamped), ``~/path`` (Path, bounded), ``~/odom`` (Odom
 (world -> camera, or world -> base with the extrinsic on /tf_static) and ``/diagnostics``;
 ``~/reset`` (std_srvs/Trigger) restarts the trajectory. Every output carries the input image's
 stamp. Inference runs on a worker thread fed through a one-message slot, so a slow model drops
-(and counts) frames instead of lagging. Parameters: ``tracker_node --help`` and docs/node.md.
+(and counts) frames instead of lagging. With ``pair_workers`` > 1 (the default on a CPU with
+cores to spare) that thread hands each keyframe pair to one of that many threads
+(`remote_core.pipeline.PairsInFlight`) and takes the next frame at once: the next keyframe's
+pair runs on another core while the last one's is still busy, and the answers, the same as one
+pair at a time, are published in order as each pair is done. Parameters: ``tracker_node
+--help`` and docs/node.md.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import argparse
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -44,6 +50,8 @@ from msg_bridge.stamp import make_header, stamp_to_ns
 from msg_bridge.types import rclpy_types
 from remote_core.frames import FrameCheck, check_frame
 from remote_core.models.checkpoint import CheckpointError
+from remote_core.perf.threads import auto_workers
+from remote_core.pipeline import PairsInFlight
 from remote_core.tracker import TrackedPose, Tracker, TrackState, check_pose
 from remote_core.tracker_options import load_tracker
 from remote_ros.assets import MissingAssetError, default_checkpoint
@@ -83,6 +91,10 @@ class _Frame:
     frame_id: str
     received_at: float
     """time.monotonic() at receipt, seconds."""
+
+
+_Taken = tuple[_Frame, float]
+"""A frame and time.perf_counter() when the worker took it from the slot."""
 
 
 class StartupError(Exception):
@@ -132,7 +144,7 @@ class TrackerNode(LifecycleNode):
             settings = read_settings(self)
             frames = FrameSetup.from_settings(settings)
             start = frames.start_camera_pose(settings.world_axes, settings.initial_pose)
-            tracker, checkpoint, metadata = self._load_tracker(settings, start)
+            tracker, checkpoint, metadata, workers = self._load_tracker(settings, start)
             trained_fov = training_fields_of_view(metadata)
         except (SettingsError, StartupError, ValueError) as exc:
             return self._configure_failed(str(exc))
@@ -159,6 +171,9 @@ class TrackerNode(LifecycleNode):
             camera_info = sibling_camera_info(self._image_topic, compressed)
         self._camera_info_topic = camera_info
         self._slot: LatestSlot[_Frame] = LatestSlot()
+        self._pairs: PairsInFlight[_Taken] | None = None
+        if workers > 1:
+            self._pairs = PairsInFlight(tracker, workers, on_done=self._slot.poke)
         self._worker = SlotWorker(self._slot, self._process, name="remote_tracker_worker")
         self._worker.start()
         self._timers = [
@@ -169,7 +184,8 @@ class TrackerNode(LifecycleNode):
         self._stats.on_lifecycle("inactive", "configured, not activated yet")
         self.get_logger().info(
             f"configured: {self._checkpoint} on {tracker.device} ({tracker.precision}, stride "
-            f"{tracker.frame_stride}, input {tracker.input_size} HxW); starting from the initial "
+            f"{tracker.frame_stride}, input {tracker.input_size} HxW, {workers} pair(s) in "
+            f"flight); starting from the initial "
             f"pose {_pose_text(frames.tracked_pose(tracker.initial_pose))} of "
             f"{frames.base or 'the camera'} in {frames.world} ({settings.world_axes} axes)"
         )
@@ -231,6 +247,9 @@ class TrackerNode(LifecycleNode):
 
     def _release(self) -> None:
         self._worker.stop()
+        if self._pairs is not None:
+            self._pairs.close()
+            self._pairs = None
         for timer in self._timers:
             self.destroy_timer(timer)
         self.destroy_service(self._reset_service)
@@ -241,12 +260,18 @@ class TrackerNode(LifecycleNode):
 
     def _load_tracker(
         self, settings: NodeSettings, start_pose: np.ndarray
-    ) -> tuple[Tracker, Path, dict]:
+    ) -> tuple[Tracker, Path, dict, int]:
+        """The tracker, its checkpoint path and metadata, and the keyframe pairs to keep in
+        flight (``pair_workers``; 0: `auto_workers`, 1 where the tracker cannot)."""
         try:
             path = Path(settings.checkpoint) if settings.checkpoint else default_checkpoint()
         except MissingAssetError as exc:
             raise StartupError(str(exc)) from None
         device = resolve_device(settings.device)
+        workers = settings.pair_workers or auto_workers(device)
+        threads: int | str = settings.torch_threads or "auto"
+        if workers > 1 and not settings.torch_threads:
+            threads = 1  # each pair in flight runs its engine on one thread: no start-up probe
         try:
             tracker, options, metadata = load_tracker(
                 path,
@@ -255,7 +280,7 @@ class TrackerNode(LifecycleNode):
                 override_label="parameter",
                 precision=settings.precision,
                 backend=settings.backend,
-                threads=settings.torch_threads or "auto",
+                threads=threads,
                 frame_stride=settings.frame_stride,
                 input_size=settings.input_size,
                 crop=settings.crop,
@@ -267,11 +292,19 @@ class TrackerNode(LifecycleNode):
             )
         except (CheckpointError, ValueError) as exc:
             raise StartupError(str(exc)) from None
+        can_overlap = tracker.reuse_features and tracker.device.type == "cpu"
+        if not can_overlap and settings.pair_workers > 1:
+            raise StartupError(
+                f"pair_workers {settings.pair_workers} needs a tracker on the CPU that reuses "
+                f"frame features; this one runs on {tracker.device} with reuse_features "
+                f"{tracker.reuse_features} (set pair_workers to 1 or 0)"
+            )
+        workers = workers if can_overlap else 1
         self.get_logger().info(
             f"tracker options: {options.describe()}; running on {tracker.backend} "
-            f"({tracker.precision}), {tracker.threads} CPU threads"
+            f"({tracker.precision}), {tracker.threads} CPU threads, {workers} pair(s) in flight"
         )
-        return tracker, path, metadata
+        return tracker, path, metadata, workers
 
     # -- parameters (executor thread) -------------------------------------------------------
 
@@ -334,7 +367,10 @@ class TrackerNode(LifecycleNode):
             self._stats.on_bad(kind)
             self._warn_throttled(kind, f"image message rejected ({kind}): {exc}")
             return
-        self._tracker.observe_stamp(stamp_ns)
+        if self._pairs is None:
+            self._tracker.observe_stamp(stamp_ns)
+        else:
+            self._pairs.observe_stamp(stamp_ns)
         frame = _Frame(rgb, stamp_ns, msg.header.frame_id, received_at)
         self._stats.on_received(dropped_previous=self._slot.put(frame))
 
@@ -423,27 +459,57 @@ class TrackerNode(LifecycleNode):
 
     # -- worker thread ----------------------------------------------------------------------
 
-    def _process(self, frame: _Frame) -> None:
-        """Track and publish one frame; never raises."""
+    def _process(self, frame: _Frame | None) -> None:
+        """Track and publish one frame (None: a pair in flight is done); never raises."""
+        pairs = self._pairs
         self._apply_pending()
+        if frame is not None:
+            taken = time.perf_counter()
+            if self.settings.processing_delay:
+                time.sleep(self.settings.processing_delay)
+            if pairs is None:
+                self._finish(frame, taken, lambda: self._tracker.push(frame.rgb, frame.stamp_ns))
+            else:
+                try:
+                    pairs.push(frame.rgb, frame.stamp_ns, (frame, taken))
+                except Exception as exc:
+                    self._on_internal_error(exc)
+                while pairs.over_depth():
+                    self._publish_oldest(pairs)
+        if pairs is not None:
+            self._publish_answers(pairs, wait=False)
+
+    def _publish_answers(self, pairs: PairsInFlight[_Taken], wait: bool) -> None:
+        """Publish the waiting frames' answers in order: all of them (``wait``), or as far as
+        their pairs are done."""
+        while pairs.waiting and (wait or pairs.oldest_ready()):
+            self._publish_oldest(pairs)
+
+    def _publish_oldest(self, pairs: PairsInFlight[_Taken]) -> None:
+        frame, taken = pairs.oldest_tag
+        self._finish(frame, taken, lambda: pairs.take_oldest()[1])
+
+    def _finish(self, frame: _Frame, taken: float, track: Callable[[], TrackedPose | None]) -> None:
+        """Publish what ``track()`` answers for ``frame`` (taken from the slot at ``taken``,
+        perf_counter seconds) and count it; an exception is counted and logged."""
         settings, frames = self.settings, self._frames
-        started = time.perf_counter()
         try:
-            if settings.processing_delay:
-                time.sleep(settings.processing_delay)
-            answer = self._tracker.push(frame.rgb, frame.stamp_ns)
+            answer = track()
             if answer is not None and answer.is_estimate:
                 self._outputs.publish(answer, frame.frame_id, frames, settings)
             elif answer is not None and answer.state is TrackState.LOST:
                 self._outputs.publish_lost(answer, frame.frame_id, frames, settings)
         except Exception as exc:  # a surgical-robot node must outlive any single frame
-            kind = type(exc).__name__
-            self._stats.on_error(kind)
-            self._warn_throttled(kind, f"internal error on a frame: {kind}: {exc}")
+            self._on_internal_error(exc)
             return
-        processing_s = time.perf_counter() - started
+        processing_s = time.perf_counter() - taken
         self._stats.on_answer(answer, time.monotonic() - frame.received_at, processing_s)
         self._log_answer(answer, frames)
+
+    def _on_internal_error(self, exc: Exception) -> None:
+        kind = type(exc).__name__
+        self._stats.on_error(kind)
+        self._warn_throttled(kind, f"internal error on a frame: {kind}: {exc}")
 
     def _log_answer(self, answer: TrackedPose | None, frames: FrameSetup) -> None:
         if answer is not None and not answer.is_estimate:
@@ -456,10 +522,16 @@ class TrackerNode(LifecycleNode):
             )
 
     def _apply_pending(self) -> None:
-        """Apply resets and run-time parameter changes queued by the executor thread."""
+        """Apply resets and run-time parameter changes queued by the executor thread. With
+        pairs in flight the frames taken before are answered first (the old track keeps their
+        poses) and the schedule is forked anew after."""
         with self._pending_lock:
             resets, self._pending_resets = self._pending_resets, []
             settings, self._pending_settings = self._pending_settings, None
+        if settings is None and not resets:
+            return
+        if self._pairs is not None:
+            self._publish_answers(self._pairs, wait=True)
         if settings is not None:
             self._tracker.frame_check = FrameCheck(
                 settings.dark_level, settings.bright_level, settings.min_contrast
@@ -469,6 +541,8 @@ class TrackerNode(LifecycleNode):
             self._tracker.reset(camera_pose)
             self._outputs.clear_path()
             self._stats.on_reset()
+        if self._pairs is not None:
+            self._pairs.restart_schedule()
 
     def _warn_throttled(self, kind: str, message: str) -> None:
         """Log ``message`` unless the same kind was logged in the last LOG_INTERVAL_S."""

@@ -13,7 +13,7 @@ from torch import Tensor, nn
 from remote_core.frames import FrameError, prepare_frame
 from remote_core.models.export import export_split_onnx
 from remote_core.perf.onnx_backend import OnnxPoseNet
-from remote_core.pipeline import answers
+from remote_core.pipeline import PairsInFlight, answers
 from remote_core.tracker import Tracker, TrackState
 from remote_ros.testing.frame_publisher import synthetic_frame
 
@@ -152,3 +152,98 @@ def test_workers_need_a_count_and_feature_reuse(model) -> None:
     tracker = Tracker(model, frame_stride=STRIDE, precision="fp32", reuse_features=False)
     with pytest.raises(ValueError, match="reuse_features on"):
         list(answers(tracker, _stream(4), 2))
+
+
+def _live(tracker: Tracker, stream, workers: int, reset_at: int | None = None, on_done=None):
+    """Feed ``stream`` as the node does: one push per frame, the answers whose pairs are done
+    taken at once, the oldest waited for beyond one pair per worker; at ``reset_at`` the
+    waiting frames are answered, the tracker reset and the schedule forked anew. Errors are
+    collected as answers."""
+    got: list[tuple[int, object]] = []
+
+    def take(pairs: PairsInFlight[int]) -> None:
+        tag = pairs.oldest_tag
+        try:
+            answer = pairs.take_oldest()[1]
+            got.append((tag, None if answer is None else _summary(answer)))
+        except FrameError as exc:
+            got.append((tag, type(exc).__name__))
+
+    with PairsInFlight[int](tracker, workers, on_done=on_done) as pairs:
+        for position, (rgb, stamp_ns) in enumerate(stream):
+            if position == reset_at:
+                while pairs.waiting:
+                    take(pairs)
+                tracker.reset()
+                pairs.restart_schedule()
+            pairs.push(rgb, stamp_ns, position)
+            while pairs.over_depth():
+                take(pairs)
+            while pairs.oldest_ready():
+                take(pairs)
+        while pairs.waiting:
+            take(pairs)
+    return got
+
+
+def _one_by_one(tracker: Tracker, stream, reset_at: int | None = None):
+    got: list[tuple[int, object]] = []
+    for position, (rgb, stamp_ns) in enumerate(stream):
+        if position == reset_at:
+            tracker.reset()
+        try:
+            answer = tracker.push(rgb, stamp_ns)
+        except FrameError as exc:
+            got.append((position, type(exc).__name__))
+            continue
+        got.append((position, _summary(answer) if answer is not None else None))
+    return got
+
+
+def _assert_same_live(got, expected) -> None:
+    assert [g[0] for g in got] == [e[0] for e in expected]
+    for (_, answer), (_, e_answer) in zip(got, expected, strict=True):
+        if not isinstance(e_answer, tuple):
+            assert answer == e_answer
+            continue
+        assert answer[:3] == e_answer[:3]
+        np.testing.assert_allclose(answer[3], e_answer[3], atol=1e-9, rtol=0)
+
+
+def test_live_pairs_in_flight_answer_every_frame_in_order_as_one_push_at_a_time(model) -> None:
+    """The node's use: every frame's answer (None between keyframes included), a reset in
+    the middle, a frame that is no image (raised for that frame only)."""
+    stream = _stream()
+    stream[25] = (stream[25][0].astype(np.float32), stream[25][1])
+    expected = _one_by_one(_tracker(model), stream, reset_at=17)
+    assert ("FrameError" in [a for _, a in expected]) and len(expected) == len(stream)
+    states = {a[0] for _, a in expected if isinstance(a, tuple)}
+    assert {"initialized", "tracking", "rejected", "reanchored"} <= states
+    done = []
+    net = _WatchedNet(model)
+    got = _live(_tracker(net), stream, 2, reset_at=17, on_done=lambda: done.append(1))
+    _assert_same_live(got, expected)
+    tracked = [a for _, a in expected if isinstance(a, tuple) and a[0] == "tracking"]
+    assert len(net.head_threads) >= len(tracked) and net.whole_pairs <= 2
+    assert all(name.startswith("pair") for name in net.head_threads)
+    assert len(done) >= len(net.head_threads)  # each pair's end woke the caller
+
+
+def test_live_pairs_overlap_on_two_workers(model) -> None:
+    """While the first pair's head runs, the next keyframe's pair starts on the other worker."""
+    started, release = threading.Event(), threading.Event()
+    overlapped = []
+
+    class _Slow(_WatchedNet):
+        def pair_head(self, prev, cur, prev_cache, cur_cache):
+            if not started.is_set():
+                started.set()
+                overlapped.append(release.wait(10.0))
+            elif not release.is_set():
+                release.set()
+            return super().pair_head(prev, cur, prev_cache, cur_cache)
+
+    stream = _stream(12)
+    expected = _one_by_one(_tracker(model), stream)
+    _assert_same_live(_live(_tracker(_Slow(model)), stream, 2), expected)
+    assert overlapped == [True]

@@ -68,9 +68,12 @@ def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def start_node(checkpoint: Path, *params: str) -> object:
-    """tracker_node on `image:=TOPIC` with one torch thread and extra ``name:=value`` params."""
+    """tracker_node on `image:=TOPIC` with one torch thread, one pair at a time unless
+    ``pair_workers`` is given, and extra ``name:=value`` params."""
     args = ["--ros-args", "-r", f"image:={TOPIC}", "-p", f"checkpoint:={checkpoint}"]
     args += ["-p", "torch_threads:=1"]
+    if not any(param.startswith("pair_workers:=") for param in params):
+        args += ["-p", "pair_workers:=1"]
     for param in params:
         args += ["-p", param]
     return start("tracker_node", *args)
@@ -132,7 +135,11 @@ def test_executable_resolves_through_the_ament_index() -> None:
 
 
 @pytest.mark.e2e
-def test_poses_path_odom_reset_and_initial_pose(checkpoint: Path, node_process: list) -> None:
+@pytest.mark.parametrize("pair_workers", [1, 2])
+def test_poses_path_odom_reset_and_initial_pose(
+    checkpoint: Path, node_process: list, pair_workers: int
+) -> None:
+    """Also with two pairs in flight: the same poses, the reset and initial pose between them."""
     start_pose = make_pose(quat_to_rot([0.9, 0.2, -0.1, 0.3]), [0.5, -0.25, 1.0])
     x, y, z = start_pose[:3, 3]
     qw, qx, qy, qz = [0.9, 0.2, -0.1, 0.3] / np.linalg.norm([0.9, 0.2, -0.1, 0.3])
@@ -145,6 +152,7 @@ def test_poses_path_odom_reset_and_initial_pose(checkpoint: Path, node_process: 
         "position_variance_per_pair:=0.001",
         "diagnostics_period:=0.5",
         f"initial_pose:=[{x}, {y}, {z}, {qx}, {qy}, {qz}, {qw}]",
+        f"pair_workers:={pair_workers}",
     )
     node_process.append(proc)
     frames = sliding_frames(range(9))
@@ -240,6 +248,7 @@ def test_poses_path_odom_reset_and_initial_pose(checkpoint: Path, node_process: 
     assert code == 0, output
     assert "Traceback" not in output
     assert "ignored ~/initial_pose: its frame_id 'odom' is not world_frame 'world'" in output
+    assert f"{pair_workers} pair(s) in flight" in output
 
 
 @pytest.mark.e2e

@@ -102,6 +102,21 @@ def test_checkpoint_metadata_reaches_the_tracker(model, tmp_path) -> None:
         Tracker.from_checkpoint(bad)
 
 
+def test_an_input_size_override_runs_the_checkpoints_weights_at_that_size(model, tmp_path) -> None:
+    """The node's input_height/width and bench --size: the network is rebuilt at the size, with
+    the same weights, and tracks (before, every pair failed the network's input check)."""
+    path = save_checkpoint(tmp_path / "c.pt", model, {"frame_stride": 1})
+    tracker = load_tracker(path, input_size=(48, 40), precision="fp32").tracker
+    assert tracker.input_size == (48, 40) and tracker.model.config.input_size == (48, 40)
+    assert model.config.input_size == (SIZE, SIZE)  # the loaded model is not changed in place
+    rgb = np.random.default_rng(0).integers(0, 255, (60, 80, 3), dtype=np.uint8)
+    answers = [tracker.push(np.roll(rgb, i, axis=1), i * 50_000_000) for i in range(3)]
+    assert [a.state.value for a in answers] == ["initialized", "tracking", "tracking"]
+    weights = dict(tracker.model.named_parameters())
+    for name, value in model.named_parameters():
+        torch.testing.assert_close(weights[name], value, atol=1e-3, rtol=0)  # fp16 file
+
+
 def test_center_crop_is_the_centred_square_of_each_frame() -> None:
     assert resolve_crop("center", 1920, 1080) == (420, 0, 1080, 1080)  # NEPose: x in [420, 1500)
     assert resolve_crop("center", 64, 64) == (0, 0, 64, 64)

@@ -275,3 +275,21 @@ def build_model(config: RemoteConfig | str = "remote") -> PoseNet:
             f"build_model: expected a RemoteConfig or a config name, got {type(config).__name__}"
         )
     return PoseNet(config)
+
+
+def at_input_size(model: PoseNet, size: tuple[int, int]) -> PoseNet:
+    """``model`` when it is configured for ``size`` (height, width, pixels), else a copy
+    configured for ``size`` with the same weights, mode, dtype and device (the layers do not
+    depend on the input size; ValueError for a config whose weights do not fit it)."""
+    size = (int(size[0]), int(size[1]))
+    if tuple(model.config.input_size) == size:
+        return model
+    parameter = next(model.parameters())
+    resized = build_model(model.config.replace(input_size=size))
+    try:
+        resized.load_state_dict(model.state_dict())
+    except RuntimeError as exc:
+        raise ValueError(
+            f"config {model.config.name!r} cannot run at input size {size[0]}x{size[1]}: {exc}"
+        ) from None
+    return resized.to(device=parameter.device, dtype=parameter.dtype).train(model.training)

@@ -48,7 +48,7 @@ from remote_core.frames import prepare_frame
 from remote_core.models import build_model, get_config
 from remote_core.models.checkpoint import load_checkpoint
 from remote_core.models.complexity import measure as measure_complexity
-from remote_core.models.remote import PoseNet
+from remote_core.models.remote import PoseNet, at_input_size
 from remote_core.perf.cpu import cpu_info
 from remote_core.perf.gemm import fraction_of_peak, gemm_ceiling, peak_for
 from remote_core.perf.onnx_backend import OnnxPoseNet, accuracy_cost
@@ -466,10 +466,8 @@ def bench_model(
     else:
         model, metadata = load_checkpoint(checkpoint)
         source = str(checkpoint)
-    if input_size is not None and tuple(input_size) != tuple(model.config.input_size):
-        resized = build_model(model.config.replace(input_size=tuple(input_size)))
-        resized.load_state_dict(model.state_dict())
-        model = resized
+    if input_size is not None:
+        model = at_input_size(model, input_size)
     return model.eval(), source, metadata
 
 

@@ -80,6 +80,12 @@ def free_cores(cpus: int | None = None, load: float | None = None) -> int:
     return max(1, cpus - round(load))
 
 
+def auto_workers(device: str | torch.device) -> int:
+    """Keyframe pairs in flight by default (`remote_core.pipeline`): the free cores
+    (`free_cores`) on a CPU, 1 on any other device (``auto`` included: it may pick a GPU)."""
+    return free_cores() if str(device).split(":")[0] == "cpu" else 1
+
+
 def check_threads(value: object) -> int | None:
     """The ``threads`` option checked: None (auto) or an integer >= 1; ValueError otherwise."""
     if value is None:

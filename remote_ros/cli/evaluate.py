@@ -117,18 +117,16 @@ def _threads(text: str) -> int | str:
 
 
 def _workers(text: str, device: str) -> int:
-    """``--workers``: a count >= 1, or ``auto``: the free cores on a CPU (`free_cores`), 1 on
-    any other device; UserError otherwise."""
+    """``--workers``: a count >= 1, or ``auto`` (`auto_workers`: the free cores on a CPU, 1 on
+    any other device); UserError otherwise."""
     from remote_core.perf.backends import parse_count
-    from remote_core.perf.threads import free_cores
+    from remote_core.perf.threads import auto_workers
 
     try:
         count = parse_count(text, "--workers")
+        return count if isinstance(count, int) else auto_workers(device)
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    if isinstance(count, int):
-        return count
-    return free_cores() if device.split(":")[0] == "cpu" else 1
 
 
 def run(args: argparse.Namespace) -> int:
