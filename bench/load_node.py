@@ -3,9 +3,10 @@
     source install/setup.bash && python bench/load_node.py [--seconds 60] [--factor 2]
         [--delay 0.1] [--checkpoint CKPT]
 
-The node runs in its own process (one torch thread, stride 1, ``processing_delay`` DELAY s per
-frame on top of the net); this process publishes 96x72 rgb8 frames over real DDS (reliable,
-every 10th message malformed), after measuring the node's processing rate. It prints the rates,
+The node runs in its own process (one torch thread, one pair at a time, stride 1,
+``processing_delay`` DELAY s per frame on top of the net); this process publishes 96x72 rgb8
+frames over real DDS (reliable, every 10th message malformed), after measuring the node's
+processing rate. It prints the rates,
 the node's final counters and whether they add up exactly (received = bad + dropped + processed
 + errors), the latency from publishing an image to receiving its pose, and the node's resident
 memory over the run. The harness is remote_ros/testing/node_load.py, the same as
@@ -35,6 +36,7 @@ def main() -> int:
         "pairing_tolerance:=10.0",
         f"processing_delay:={options.delay}",
         "diagnostics_period:=0.5",
+        "pair_workers:=1",  # the calibration reads the one worker's processing time per frame
     ]
     with checkpoint_file(options.checkpoint) as checkpoint, running_node(checkpoint, params) as run:
         result = run_load(run.link, run.proc.pid, options.seconds, options.factor)

@@ -24,6 +24,7 @@ NODE_PARAMS = (
     "pairing_tolerance:=10.0",
     "processing_delay:=0.1",
     "diagnostics_period:=0.5",
+    "pair_workers:=1",  # the calibration reads the one worker's processing time per frame
 )
 RSS_GROWTH_LIMIT_MIB = 25.0
 

@@ -47,9 +47,14 @@ def tiny_checkpoint(path: Path) -> Path:
 
 
 def start_tracker_node(checkpoint: Path, *params: str) -> subprocess.Popen[str]:
-    """tracker_node on ``image:=TOPIC`` with one torch thread, reliable images, deep history."""
+    """tracker_node on ``image:=TOPIC`` with one torch thread, reliable images, deep history,
+    and two pairs in flight (``pair_workers:=2``, whatever the machine's load) unless
+    ``params`` set ``pair_workers``."""
     args = ["--ros-args", "-r", f"image:={TOPIC}", "-p", f"checkpoint:={checkpoint}"]
-    for param in ("torch_threads:=1", "qos:=reliable", f"qos_depth:={DEPTH // 2}", *params):
+    defaults = ["torch_threads:=1", "qos:=reliable", f"qos_depth:={DEPTH // 2}"]
+    if not any(param.startswith("pair_workers:=") for param in params):
+        defaults.append("pair_workers:=2")
+    for param in (*defaults, *params):
         args += ["-p", param]
     return start("tracker_node", *args)
 
