@@ -6,8 +6,10 @@
 # Writes OUT/bench-*.json (one `remote bench --quick` per backend and precision at 224 x 224,
 # each with its pairs-in-flight figure, and ONNX Runtime int8 at the checkpoint's 128 x 128)
 # and OUT/evaluate-w{1,2}/run.json (`remote evaluate` of a 400-frame 475 x 475 simulated bag,
-# one pair at a time and two in flight, ONNX Runtime int8), then prints the CPU, per command
-# its pairs/s, speedup, pairs-in-flight rate and load, and evaluate's rate against the bench's.
+# one pair at a time and two in flight, ONNX Runtime int8) and OUT/live-*.json (tracker_node on
+# a 30 fps stream at 224 x 224, pair_workers 1 and 2: bench/live_node_rate.py), then prints the
+# CPU, per command its pairs/s, speedup, pairs-in-flight rate and load, evaluate's rate against
+# the bench's, and the node's live rates.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 source install/setup.bash
@@ -39,6 +41,10 @@ for workers in 1 2; do
         --workers "$workers" --no-bag --out "$out/evaluate-w$workers" > /dev/null
 done
 
+python bench/live_node_rate.py --json "$out/live-torch.json" > "$out/live-torch.txt"
+python bench/live_node_rate.py --backend onnxruntime --precision int8 \
+    --json "$out/live-ort-int8.json" > "$out/live-ort-int8.txt"
+
 python - "$out" <<'EOF'
 import json
 import sys
@@ -65,4 +71,13 @@ for workers, rate in ((1, bench["pairs_per_s"]), (2, bench["workers"]["pairs_per
         f"({run['tracking_wall_s']:.1f} s); bench at 128 x 128: {rate:.2f} pairs/s "
         f"(evaluate / bench {run['pairs_per_s'] / rate:.2f})"
     )
+for name in ("torch", "ort-int8"):
+    live = json.loads((out / f"live-{name}.json").read_text())
+    for run in live["runs"]:
+        print(
+            f"live node {name}, pair_workers {run['pair_workers']}: {run['poses_per_s']:.2f} "
+            f"poses/s (asked {run['keyframes_per_s_asked']:.2f}), {run['dropped']} of "
+            f"{run['frames_sent']} frames dropped, latency median {run['latency_ms_median']} ms, "
+            f"p90 {run['latency_ms_p90']} ms"
+        )
 EOF
