@@ -23,8 +23,8 @@ remote_tracker:
     # fp32), fp32, bf16, int8 (backend onnxruntime)
     precision: "auto"
     # configure: inference engine: torch, onnxruntime (CPU; encoder and pair head exported
-    # at start-up), auto (torch where bf16 is native, else ONNX Runtime int8 when it passes
-    # its accuracy check)
+    # at start-up), auto (torch on a GPU or an AMX CPU, else ONNX Runtime int8 when it
+    # passes its accuracy check)
     backend: "torch"
     # configure: k: a pose for every k-th frame by stamp (the paper: 4); 0: the
     # checkpoint's training stride (4 without one)

@@ -116,8 +116,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         "backend",
         "torch",
         "inference engine: torch, onnxruntime (CPU; encoder and pair head exported at "
-        "start-up), auto (torch where bf16 is native, else ONNX Runtime int8 when it passes "
-        "its accuracy check)",
+        "start-up), auto (torch on a GPU or an AMX CPU, else ONNX Runtime int8 when it "
+        "passes its accuracy check)",
         choices=("torch", "onnxruntime", "auto"),
     ),
     ParamSpec(

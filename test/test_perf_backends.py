@@ -92,7 +92,7 @@ def test_a_config_with_external_flow_does_not_split_and_auto_keeps_torch(monkeyp
     external = build_model(get_config("remote-tvl1", input_size=(SIZE, SIZE)))
     with pytest.raises(ValueError, match="external flow"):
         cache_names(external)
-    monkeypatch.setattr(backends, "bf16_is_fast", lambda _device: False)
+    monkeypatch.setattr(backends, "has_amx", lambda: False)
     assert backends.prepare_backend(external, "auto", "auto", "cpu", 1) == (external, "torch")
 
 
@@ -166,13 +166,13 @@ def test_int8_above_the_ate_limit_is_refused_and_auto_falls_back(
     assert fallback.accuracy["refused_int8"]["ate_cost"] == pytest.approx(0.03)
     _fake_costs(monkeypatch, onnx_backend.MAX_ATE_COST)
     assert onnx_backend.build_onnx_posenet(model, "auto").inference_precision == "int8"
-    # backend auto: ONNX Runtime int8 where bf16 is not native, else torch
-    monkeypatch.setattr(backends, "bf16_is_fast", lambda _device: False)
+    # backend auto: ONNX Runtime int8 on a CPU without AMX, else torch
+    monkeypatch.setattr(backends, "has_amx", lambda: False)
     net, engine = backends.prepare_backend(model, "auto", "auto", "cpu", 1)
     assert engine == "onnxruntime" and net.inference_precision == "int8"
     _fake_costs(monkeypatch, 0.5)
     assert backends.prepare_backend(model, "auto", "auto", "cpu", 1) == (model, "torch")
-    monkeypatch.setattr(backends, "bf16_is_fast", lambda _device: True)
+    monkeypatch.setattr(backends, "has_amx", lambda: True)
     assert backends.prepare_backend(model, "auto", "auto", "cpu", 1) == (model, "torch")
 
 

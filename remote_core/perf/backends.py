@@ -5,10 +5,13 @@ Backends (`BACKENDS`):
 * ``torch``: the PoseNet itself through `prepare_for_inference` (fp32, or bf16 islands).
 * ``onnxruntime``: the network exported as a per-frame encoder and a pair head on ONNX Runtime,
   fp32 or int8 (`remote_core.perf.onnx_backend`); CPU only.
-* ``auto``: ``torch`` on a GPU, or on a CPU with native bf16 (AMX, AVX-512 BF16: torch's bf16
-  islands win there); elsewhere ONNX Runtime int8 when it passes its accuracy check, else torch
-  fp32 (in issue 14's feasibility run on an AVX2 EPYC, ONNX Runtime fp32 was slower than torch's
-  cached pair; docs/benchmarks.md has the commands that re-measure it with the split graphs).
+* ``auto``: ``torch`` on a GPU, or on a CPU with AMX (torch's bf16 islands on AMX tiles win
+  there: 13.3 pairs/s against ONNX Runtime int8's 7.6); elsewhere ONNX Runtime int8 when it
+  passes its accuracy check, else torch fp32. On an AVX-512 BF16 CPU without AMX, torch bf16
+  is a little faster one pair at a time but int8 wins with two pairs in flight, as the node
+  and `remote evaluate` run by default (10.3 against 7.6 pairs/s on an EPYC); on AVX2, issue
+  14's feasibility run had ONNX Runtime fp32 slower than torch's cached pair and int8 the
+  fastest per core (docs/benchmarks.md, `bash bench/cpu_kind_rows.sh`).
   An explicit precision narrows it: fp32 and bf16 run on torch, int8 on ONNX Runtime; a
   network that does not split into encoder and head (external or pair-centred flow) runs on
   torch.
@@ -28,7 +31,8 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
-from remote_core.perf.inference import PrecisionError, bf16_is_fast
+from remote_core.perf.cpu import cpu_info
+from remote_core.perf.inference import PrecisionError
 from remote_core.perf.threads import check_threads, free_cores, probe_threads
 
 if TYPE_CHECKING:
@@ -119,6 +123,11 @@ def probe_network_threads(
     return best
 
 
+def has_amx() -> bool:
+    """True on a CPU with AMX bf16 tiles, where ``auto`` keeps torch (module doc)."""
+    return cpu_info().amx_bf16
+
+
 def prepare_backend(
     model: PoseNet,
     backend: str,
@@ -156,7 +165,7 @@ def prepare_backend(
         if (
             device.type != "cpu"
             or precision in ("bf16", "fp32")
-            or bf16_is_fast(device)
+            or has_amx()
             or split_refusal(model) is not None
         ):
             return model, "torch"

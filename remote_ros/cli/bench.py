@@ -54,7 +54,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--backend",
         choices=("auto", "torch", "onnxruntime"),
         default="auto",
-        help="inference engine of the optimised pipeline (auto: torch where bf16 is native, "
+        help="inference engine of the optimised pipeline (auto: torch on a GPU or an AMX CPU, "
         "else ONNX Runtime int8 when accurate enough, else torch)",
     )
     parser.add_argument(
@@ -71,8 +71,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--workers",
         type=int,
         metavar="N",
-        help="worker threads of the pairs-in-flight figure (what `remote evaluate --workers` "
-        "runs; default: the CPUs; 1 skips it)",
+        help="worker threads of the pairs-in-flight figure (what tracker_node's pair_workers "
+        "and `remote evaluate --workers` run; default: the CPUs; 1 skips it)",
     )
     parser.add_argument("--no-tvl1", action="store_true", help="skip the TV-L1 comparison")
     parser.set_defaults(func=run)
@@ -240,7 +240,8 @@ def format_report(result: dict[str, Any]) -> str:
         workers = result["workers"]
         lines.append(
             f"pairs in flight ({workers['workers']} workers, 1 {pipe['backend']} thread each, "
-            f"`remote evaluate --workers {workers['workers']}`): {workers['pairs_per_s']:.2f} "
+            f"as tracker_node's pair_workers {workers['workers']} and `remote evaluate --workers "
+            f"{workers['workers']}` run): {workers['pairs_per_s']:.2f} "
             f"pairs/s over {workers['pairs']} pairs, {workers['speedup']:.2f}x the baseline"
         )
     optimised_key = next(k for k in result["stages"] if k.startswith("optimised"))

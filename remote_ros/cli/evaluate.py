@@ -87,7 +87,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--backend",
         choices=("auto", "torch", "onnxruntime"),
-        help="inference engine (default torch; auto: torch where bf16 is native, else ONNX "
+        help="inference engine (default torch; auto: torch on a GPU or an AMX CPU, else ONNX "
         "Runtime int8 when it passes its accuracy check)",
     )
     p.add_argument("--no-bag", action="store_true", help="skip the result bag")
