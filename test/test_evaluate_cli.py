@@ -116,6 +116,7 @@ def test_evaluate_writes_metrics_tum_plots_and_a_readable_result_bag(bag, checkp
     assert len(seen["/ground_truth/path"][-1][1].poses) == len(stamps)
 
 
+@pytest.mark.slow
 def test_two_workers_write_the_same_trajectory(bag, checkpoint, tmp_path):
     outs = {}
     for workers in ("1", "2"):

@@ -137,6 +137,7 @@ def test_a_frame_that_is_no_image_raises_where_it_does_one_push_at_a_time(model)
     _assert_same(until_error(2), expected)
 
 
+@pytest.mark.slow
 def test_onnx_runtime_network_in_two_workers(model, tmp_path: Path) -> None:
     encoder, head, names = export_split_onnx(model, tmp_path)
     net = OnnxPoseNet(model, encoder, head, names, "fp32", threads=2)

@@ -95,6 +95,7 @@ def _blacked_out(seq: InMemorySequence, every: int) -> InMemorySequence:
                             stamps_ns=seq.stamps_ns, poses=seq.poses, K=seq.K)  # fmt: skip
 
 
+@pytest.mark.slow
 def test_every_7th_frame_black_keeps_the_trajectory_of_the_clean_sequence(shipped) -> None:
     """The shipped checkpoint on a held-out simulated colon sequence (the recipe's 128x128
     frames): every 7th frame black costs at most 1.25x the clean ATE, and nothing is lost."""

@@ -4,8 +4,8 @@ The node (its own process, ``processing_delay`` 0.1 s on top of the net, so its 
 low) gets frames at 2x the rate it measured processing them, every 10th message malformed. It
 must work on the newest frame (latency bounded, the last frame sent is the last pose out), drop
 the rest and count them exactly (received = bad + dropped + processed + errors, from
-/diagnostics), and keep its memory flat. The minute-long run is `slow`; the default run has a
-10 s version. Figures: bench/load_node.py and docs/reliability.md.
+/diagnostics), and keep its memory flat. Both runs, a minute and 10 s, are `slow` (the default
+set checks dropping in test_tracker_node.py). Figures: bench/load_node.py and docs/reliability.md.
 """
 
 from __future__ import annotations
@@ -72,6 +72,7 @@ def check(result: LoadResult) -> None:
 
 
 @pytest.mark.e2e
+@pytest.mark.slow
 def test_ten_seconds_at_twice_the_rate_the_node_can_process(checkpoint: Path) -> None:
     check(overload(checkpoint, 10.0))
 

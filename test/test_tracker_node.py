@@ -306,6 +306,7 @@ def test_a_slow_node_drops_frames_and_says_so(checkpoint: Path, node_process: li
 
 
 @pytest.mark.e2e
+@pytest.mark.slow
 def test_full_hd_frames_arrive_from_reliable_and_best_effort_publishers(
     checkpoint: Path, node_process: list
 ) -> None:

@@ -30,6 +30,7 @@ PUBLISHER = "remote_ros.testing.frame_publisher"  # run as python -m
 
 
 @pytest.mark.e2e
+@pytest.mark.slow
 def test_frames_lost_in_transport_are_counted(tmp_path: Path, monkeypatch) -> None:
     profiles = tmp_path / "fastdds_defaults.xml"
     profiles.write_text(
