@@ -1,6 +1,7 @@
-"""Shared fixtures: every test gets its own ROS domain and localhost-only discovery; one torch
-thread where asked; the small random REMOTE net of the backend and pipeline tests; the `remote`
-command run in-process."""
+"""Shared fixtures: every test gets its own ROS domain and localhost-only discovery, and no ONNX
+Runtime build cache (each build is made anew, as a test expects; the cache's own test turns it
+on); one torch thread where asked; the small random REMOTE net of the backend and pipeline
+tests; the `remote` command run in-process."""
 
 import random
 from types import SimpleNamespace
@@ -19,6 +20,13 @@ def ros_domain_id(monkeypatch: pytest.MonkeyPatch) -> int:
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain_id))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     return domain_id
+
+
+@pytest.fixture(autouse=True)
+def no_build_cache(monkeypatch: pytest.MonkeyPatch) -> None:
+    """REMOTE_ROS_CACHE empty: no ONNX Runtime build is read from or written to disk (the
+    processes a test starts inherit it)."""
+    monkeypatch.setenv("REMOTE_ROS_CACHE", "")
 
 
 @pytest.fixture

@@ -8,6 +8,7 @@ head; ONNX Runtime sessions run on one thread. Nothing here is timed: speed is w
 
 from __future__ import annotations
 
+import copy
 import itertools
 import shutil
 import subprocess
@@ -174,6 +175,39 @@ def test_int8_above_the_ate_limit_is_refused_and_auto_falls_back(
     assert backends.prepare_backend(model, "auto", "auto", "cpu", 1) == (model, "torch")
     monkeypatch.setattr(backends, "has_amx", lambda: True)
     assert backends.prepare_backend(model, "auto", "auto", "cpu", 1) == (model, "torch")
+
+
+def test_a_build_is_kept_on_disk_and_reused_until_anything_it_depends_on_changes(
+    model, reuse_export, monkeypatch, tmp_path
+) -> None:
+    monkeypatch.setenv("REMOTE_ROS_CACHE", str(tmp_path))
+    _fake_costs(monkeypatch, 0.0)
+    builds = []
+    real_build = onnx_backend._build
+    monkeypatch.setattr(onnx_backend, "_build", lambda *a: builds.append(a) or real_build(*a))
+    first = onnx_backend.build_onnx_posenet(model, "int8")
+    assert not first.from_cache and first.cache_folder.parent == tmp_path / "onnx"
+    again = onnx_backend.build_onnx_posenet(model, "int8", threads=2)
+    assert again.from_cache and len(builds) == 1 and again.threads == 2
+    assert (again.inference_precision, again.accuracy) == ("int8", first.accuracy)
+    frames = _frames(2)
+    with torch.inference_mode():
+        torch.testing.assert_close(
+            again.predict_pair(*frames)[0], first.predict_pair(*frames)[0], rtol=0, atol=0
+        )
+    onnx_backend.build_onnx_posenet(model, "int8", frame_stride=2)
+    changed = copy.deepcopy(model)
+    with torch.no_grad():
+        next(changed.parameters()).add_(1e-3)
+    onnx_backend.build_onnx_posenet(changed, "int8")
+    assert len(builds) == 3  # another stride, other weights: other keys
+    (first.cache_folder / "build.json").write_text("{")  # damaged: ignored, built anew
+    rebuilt = onnx_backend.build_onnx_posenet(model, "int8")
+    assert not rebuilt.from_cache and len(builds) == 4
+    assert onnx_backend.build_onnx_posenet(model, "int8").from_cache
+    monkeypatch.setenv("REMOTE_ROS_CACHE", "")
+    off = onnx_backend.build_onnx_posenet(model, "int8")
+    assert (off.from_cache, off.cache_folder, len(builds)) == (False, None, 5)
 
 
 def test_options_refuse_a_precision_the_backend_cannot_run() -> None:

@@ -43,6 +43,7 @@ from torch import Tensor, nn
 from remote_core.geometry import vec_to_pose
 from remote_core.models.export import export_split_onnx
 from remote_core.models.remote import PoseNet
+from remote_core.perf import onnx_cache
 from remote_core.perf.cpu import cpu_info, read_cpuinfo
 from remote_core.perf.gemm import native_int8
 
@@ -113,10 +114,14 @@ class OnnxPoseNet(nn.Module):
         self.config = model.config
         self.names = names
         self.inference_precision = precision
-        self._graphs = (encoder.read_bytes(), head.read_bytes())
+        self.graphs = (encoder.read_bytes(), head.read_bytes())
+        """The encoder's and the head's ONNX files, as bytes."""
         self.set_threads(threads)
         self.head_inputs = {i.name for i in self.head.get_inputs()}
         self.accuracy: dict[str, Any] | None = None
+        self.cache_folder: Path | None = None
+        """Where the build is kept on disk (`build_onnx_posenet`); None: not kept."""
+        self.from_cache = False
 
     def set_threads(self, threads: int, parallel_branches: bool = False) -> None:
         """Run on ``threads`` threads from now on, intra-op or, with ``parallel_branches``, one
@@ -125,8 +130,8 @@ class OnnxPoseNet(nn.Module):
             raise ValueError(f"OnnxPoseNet: threads must be >= 1, got {threads}")
         self.threads = threads
         self.parallel_branches = parallel_branches
-        self.encoder = _session(self._graphs[0], threads, parallel_branches)
-        self.head = _session(self._graphs[1], threads, parallel_branches)
+        self.encoder = _session(self.graphs[0], threads, parallel_branches)
+        self.head = _session(self.graphs[1], threads, parallel_branches)
 
     def _check(self, frame: Tensor, name: str) -> NDArray[np.float32]:
         height, width = self.config.input_size
@@ -345,13 +350,50 @@ def build_onnx_posenet(
     preprocessed like its input). ``check_accuracy`` measures `accuracy_cost` (for fp32 too,
     as a report) and refuses int8 above `MAX_ATE_COST`: BackendAccuracyError for an explicit
     int8, fp32 for ``auto``. ValueError for an unknown precision or a model that does not split
-    into encoder and head.
+    into encoder and head. A finished build is kept on disk and reused by the next call with
+    the same model and options (`remote_core.perf.onnx_cache`); ``cache_folder`` on the result
+    says where (None: caching off or not writable), ``from_cache`` whether it was reused.
     """
     if precision not in ONNX_PRECISIONS:
         raise ValueError(
             f"onnxruntime backend: precision {precision!r} is not one of {list(ONNX_PRECISIONS)}"
         )
     model = model.to("cpu").eval()
+    root = onnx_cache.cache_root()
+    if root is None:
+        return _build(model, precision, threads, frame_stride, crop, calibration_frames,
+                      check_accuracy)  # fmt: skip
+    recipe = {
+        "precision": precision,
+        "frame_stride": frame_stride,
+        "crop": crop,
+        "calibration_frames": calibration_frames,
+        "check_accuracy": check_accuracy,
+        "reduce_range": not native_int8(cpu_info(), read_cpuinfo()[1]),
+    }
+    key = onnx_cache.build_key(model, recipe)
+    entry = onnx_cache.load(root, key)
+    if entry is not None:
+        net = OnnxPoseNet(model, entry.encoder, entry.head, entry.names, entry.precision, threads)
+        net.accuracy, net.cache_folder, net.from_cache = entry.accuracy, entry.folder, True
+        return net
+    net = _build(model, precision, threads, frame_stride, crop, calibration_frames, check_accuracy)
+    net.cache_folder = onnx_cache.store(
+        root, key, net.graphs, net.names, net.inference_precision, net.accuracy
+    )
+    return net
+
+
+def _build(
+    model: PoseNet,
+    precision: str,
+    threads: int,
+    frame_stride: int,
+    crop: Any,
+    calibration_frames: int,
+    check_accuracy: bool,
+) -> OnnxPoseNet:
+    """`build_onnx_posenet` without the cache."""
     with tempfile.TemporaryDirectory(prefix="remote_onnx_") as tmp:
         folder = Path(tmp)
         encoder, head, names = export_split_onnx(model, folder)
