@@ -205,9 +205,11 @@ def test_a_build_is_kept_on_disk_and_reused_until_anything_it_depends_on_changes
     rebuilt = onnx_backend.build_onnx_posenet(model, "int8")
     assert not rebuilt.from_cache and len(builds) == 4
     assert onnx_backend.build_onnx_posenet(model, "int8").from_cache
+    (rebuilt.cache_folder / "encoder.onnx").write_bytes(b"not a graph")
+    assert not onnx_backend.build_onnx_posenet(model, "int8").from_cache and len(builds) == 5
     monkeypatch.setenv("REMOTE_ROS_CACHE", "")
     off = onnx_backend.build_onnx_posenet(model, "int8")
-    assert (off.from_cache, off.cache_folder, len(builds)) == (False, None, 5)
+    assert (off.from_cache, off.cache_folder, len(builds)) == (False, None, 6)
 
 
 def test_options_refuse_a_precision_the_backend_cannot_run() -> None:

@@ -374,9 +374,17 @@ def build_onnx_posenet(
     key = onnx_cache.build_key(model, recipe)
     entry = onnx_cache.load(root, key)
     if entry is not None:
-        net = OnnxPoseNet(model, entry.encoder, entry.head, entry.names, entry.precision, threads)
-        net.accuracy, net.cache_folder, net.from_cache = entry.accuracy, entry.folder, True
-        return net
+        try:
+            net = OnnxPoseNet(
+                model, entry.encoder, entry.head, entry.names, entry.precision, threads
+            )
+        except Exception as exc:  # removed meanwhile, or not a graph ORT loads (its own errors)
+            logging.getLogger(__name__).warning(
+                "rebuilding: the cached build %s could not be loaded: %s", entry.folder, exc
+            )
+        else:
+            net.accuracy, net.cache_folder, net.from_cache = entry.accuracy, entry.folder, True
+            return net
     net = _build(model, precision, threads, frame_stride, crop, calibration_frames, check_accuracy)
     net.cache_folder = onnx_cache.store(
         root, key, net.graphs, net.names, net.inference_precision, net.accuracy

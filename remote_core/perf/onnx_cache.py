@@ -128,8 +128,10 @@ def store(
             (staging / "head.onnx").write_bytes(graphs[1])
             meta = {"names": list(names), "precision": precision, "accuracy": accuracy}
             (staging / "build.json").write_text(json.dumps(meta, indent=2))
-            if folder.exists():
-                shutil.rmtree(folder)
+            if folder.exists():  # an unreadable entry: moved aside first, then removed
+                aside = Path(tempfile.mkdtemp(prefix=".old.", dir=root))
+                os.replace(folder, aside / key)
+                shutil.rmtree(aside, ignore_errors=True)
             os.replace(staging, folder)
         finally:
             shutil.rmtree(staging, ignore_errors=True)
