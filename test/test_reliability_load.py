@@ -58,7 +58,13 @@ def check(result: LoadResult) -> None:
     assert counts["received"] == sum(counts[k] for k in ("bad", "dropped", "processed", "errors"))
     assert counts["processed"] + counts["dropped"] == result.sent_frames
     assert counts["dropped"] >= 0.25 * result.sent_frames, counts
-    assert counts["published"] >= counts["processed"] - 1, counts
+    # Every processed frame gives a pose, but for a re-anchor on a gap: a stall of the node
+    # longer than the pairing window (11 frame periods, 0.9 s at this rate) on a loaded machine.
+    outcomes = ("published", "skipped", "rejected", "lost", "reanchored", "out_of_order")
+    assert counts["processed"] == sum(counts[k] for k in outcomes), counts
+    assert counts["reanchored"] == counts["reanchored_gap"], counts
+    assert counts["published"] + counts["reanchored"] >= counts["processed"] - 1, counts
+    assert counts["published"] >= 0.95 * counts["processed"], counts
     # The newest frame is processed: the last frame sent gives the last pose, latency bounded.
     assert result.last_pose_stamp_ns == result.last_sent_stamp_ns
     processing_s = 1.0 / result.capacity_hz

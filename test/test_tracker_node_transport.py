@@ -2,7 +2,8 @@
 
 Full-HD best-effort frames over plain UDP (Fast DDS defaults: an empty profiles file instead of
 the shared-memory one) lose fragments on loopback, and DDS reports the lost samples to the
-node's subscription; the node must count them as `lost_in_transport` and say so.
+node's subscription; the node must count them as `lost_in_transport` and say so in exactly the
+/diagnostics intervals where too few frames arrived.
 """
 
 from __future__ import annotations
@@ -26,6 +27,9 @@ from remote_ros.testing.ros_util import (
 )
 
 TOPIC = "/camera/image_raw"
+COUNTERS = ("received", "lost_in_transport")
+RATIO = 0.99
+"""The node's rate_warning_ratio here: one frame lost among the 5 of an interval warns."""
 PUBLISHER = "remote_ros.testing.frame_publisher"  # run as python -m
 
 
@@ -42,6 +46,7 @@ def test_frames_lost_in_transport_are_counted(tmp_path: Path, monkeypatch) -> No
     node = start(
         "tracker_node", "--ros-args", "-r", f"image:={TOPIC}", "-p", f"checkpoint:={checkpoint}",
         "-p", "torch_threads:=1", "-p", "qos:=best_effort", "-p", "diagnostics_period:=0.5",
+        "-p", f"rate_warning_ratio:={RATIO}",
     )  # fmt: skip
     try:
         count = 40  # enough that some frames arrive: a loss is seen as a gap after one
@@ -64,9 +69,23 @@ def test_frames_lost_in_transport_are_counted(tmp_path: Path, monkeypatch) -> No
             ), values()
             received, lost = int(values()["received"]), int(values()["lost_in_transport"])
             assert received < count and received + lost <= count, values()
-            statuses = [m.status[0] for m in diagnostics.messages]
-            warned = [s for s in statuses if s.level == DiagnosticStatus.WARN]
-            assert any("lost in transport" in s.message for s in warned), statuses
+            # Each message's interval, from the totals of consecutive messages: the node warns
+            # exactly where fewer than RATIO of the frames that arrived or were lost arrived.
+            before = {"received": 0, "lost_in_transport": 0}
+            expected_warnings = 0
+            for msg in diagnostics.messages:
+                status, totals = msg.status[0], diagnostic_values(msg)
+                got, lost_now = (int(totals[k]) - int(before[k]) for k in COUNTERS)
+                before = totals
+                expected = totals["state"] not in ("inactive", "lost") and got < RATIO * (
+                    got + lost_now
+                )
+                warned = status.level == DiagnosticStatus.WARN
+                assert (warned and "lost in transport" in status.message) == expected, (
+                    got, lost_now, totals["state"], status.message
+                )  # fmt: skip
+                expected_warnings += expected
+            assert expected_warnings >= 1  # a loss among the few frames of an interval
     finally:
         node_code, node_output = stop(node)
     assert node_code == 0 and "Traceback" not in node_output, node_output

@@ -30,7 +30,10 @@ START_NS = 500 * NS_PER_S
 CALIBRATION_WARMUP = 2
 CALIBRATION_FRAMES = 6
 CALIBRATION_INTERVAL_S = 0.6
-COUNTERS = ("received", "processed", "dropped", "bad", "errors", "published", "skipped")
+COUNTERS = (
+    "received", "processed", "dropped", "bad", "errors", "published", "skipped", "rejected",
+    "lost", "reanchored", "out_of_order", "reanchored_gap",
+)  # fmt: skip
 
 
 @dataclass
