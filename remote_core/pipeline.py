@@ -78,6 +78,17 @@ def answers(
             yield from _given(pairs.take_oldest())
 
 
+def overlap_refusal(tracker: Tracker) -> str | None:
+    """Why ``tracker``'s pairs cannot be in flight on several workers (they need the per-frame
+    encodings of ``reuse_features`` and the CPU), or None when they can."""
+    if tracker.reuse_features and tracker.device.type == "cpu":
+        return None
+    return (
+        "needs a tracker on the CPU with reuse_features on, got device "
+        f"{tracker.device}, reuse_features {tracker.reuse_features}"
+    )
+
+
 def _given(answer: tuple[int, TrackedPose | None]) -> Iterator[tuple[int, TrackedPose]]:
     if answer[1] is not None:
         yield answer[0], answer[1]
@@ -229,11 +240,9 @@ class PairsInFlight(Generic[Tag]):
     ) -> None:
         if workers < 2:
             raise ValueError(f"PairsInFlight: workers must be >= 2, got {workers}")
-        if not tracker.reuse_features or tracker.device.type != "cpu":
-            raise ValueError(
-                "workers > 1 needs a tracker on the CPU with reuse_features on, got "
-                f"device {tracker.device}, reuse_features {tracker.reuse_features}"
-            )
+        refusal = overlap_refusal(tracker)
+        if refusal is not None:
+            raise ValueError(f"workers > 1 {refusal}")
         self.tracker = tracker
         self.workers = workers
         self.net = tracker.model

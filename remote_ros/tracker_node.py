@@ -51,7 +51,7 @@ from msg_bridge.types import rclpy_types
 from remote_core.frames import FrameCheck, check_frame
 from remote_core.models.checkpoint import CheckpointError
 from remote_core.perf.threads import auto_workers
-from remote_core.pipeline import PairsInFlight
+from remote_core.pipeline import PairsInFlight, overlap_refusal
 from remote_core.tracker import TrackedPose, Tracker, TrackState, check_pose
 from remote_core.tracker_options import load_tracker
 from remote_ros.assets import MissingAssetError, default_checkpoint
@@ -292,14 +292,12 @@ class TrackerNode(LifecycleNode):
             )
         except (CheckpointError, ValueError) as exc:
             raise StartupError(str(exc)) from None
-        can_overlap = tracker.reuse_features and tracker.device.type == "cpu"
-        if not can_overlap and settings.pair_workers > 1:
+        refusal = overlap_refusal(tracker)
+        if refusal is not None and settings.pair_workers > 1:
             raise StartupError(
-                f"pair_workers {settings.pair_workers} needs a tracker on the CPU that reuses "
-                f"frame features; this one runs on {tracker.device} with reuse_features "
-                f"{tracker.reuse_features} (set pair_workers to 1 or 0)"
+                f"pair_workers {settings.pair_workers} {refusal} (set pair_workers to 1 or 0)"
             )
-        workers = workers if can_overlap else 1
+        workers = workers if refusal is None else 1
         self.get_logger().info(
             f"tracker options: {options.describe()}; running on {tracker.backend} "
             f"({tracker.precision}), {tracker.threads} CPU threads, {workers} pair(s) in flight"

@@ -230,6 +230,11 @@ def _sim_frames(
     return tensors, [f.pose for f in frames]
 
 
+def _reduce_range() -> bool:
+    """7-bit activations: on a CPU without int8 dot products (module doc)."""
+    return not native_int8(cpu_info(), read_cpuinfo()[1])
+
+
 def _quantise(
     encoder: Path, head: Path, names: tuple[str, ...], frames: list[Tensor], folder: Path
 ) -> tuple[Path, Path]:
@@ -247,7 +252,7 @@ def _quantise(
         feed |= {f"prev_{n}": v for n, v in zip(names, caches[i - 1], strict=True)}
         feed |= {f"cur_{n}": v for n, v in zip(names, caches[i], strict=True)}
         head_feeds.append(feed)
-    reduce_range = not native_int8(cpu_info(), read_cpuinfo()[1])
+    reduce_range = _reduce_range()
     outputs = []
     for source, feeds in ((encoder, encoder_feeds), (head, head_feeds)):
         graph = onnx.load(str(source))
@@ -369,7 +374,7 @@ def build_onnx_posenet(
         "crop": crop,
         "calibration_frames": calibration_frames,
         "check_accuracy": check_accuracy,
-        "reduce_range": not native_int8(cpu_info(), read_cpuinfo()[1]),
+        "reduce_range": _reduce_range(),
     }
     key = onnx_cache.build_key(model, recipe)
     entry = onnx_cache.load(root, key)

@@ -137,6 +137,7 @@ def run(args: argparse.Namespace) -> int:
     from remote_core.frames import NO_CROP, FrameError
     from remote_core.metrics import format_table, write_metrics_json
     from remote_core.models.checkpoint import CheckpointError
+    from remote_core.pipeline import overlap_refusal
     from remote_core.tracker_options import load_tracker
     from remote_core.tum import write_tum
     from remote_ros.cli._evaluate_outputs import plot_errors, plot_trajectories, write_result_bag
@@ -159,8 +160,8 @@ def run(args: argparse.Namespace) -> int:
         )
     except (CheckpointError, ValueError) as exc:
         raise UserError(str(exc)) from exc
-    if args.workers == "auto" and not tracker.reuse_features:
-        workers = 1  # pairs in flight need the per-frame encodings (reuse_features)
+    if args.workers == "auto" and overlap_refusal(tracker) is not None:
+        workers = 1
     sequences = open_sources([args.bag], args.format, tf_labels_from_args(args))
     if len(sequences) != 1:
         raise UserError(f"{args.bag}: holds {len(sequences)} sequences; evaluate one at a time")
