@@ -9,10 +9,11 @@ dx, of the kept cells).
 
 Each displacement is one vectorised multiply-and-mean on a shifted view of the padded f2, both
 features moved to channels-last first so that the mean runs over the innermost axis. On one
-thread of an AVX-512 EPYC (`python bench/bench_correlation.py`, the level-2 and level-3 sizes of
-the flow network's 256x256 input) that takes ONNX Runtime from 26.2 to 5.0 ms at level 2 and
-from 15.2 to 2.5 ms at level 3 against the channels-first mean, torch from 5.5 to 3.7 and 2.3 to
-2.2 ms, with the same torch result bit for bit; an unfold + batched matmul was 10-40x slower.
+thread of an AVX-512 EPYC (`python bench/bench_correlation.py`, load 0.42, the level-2 and
+level-3 sizes of the flow network's 256x256 input) that takes ONNX Runtime from 26.2 to 5.0 ms
+at level 2 and from 15.2 to 2.5 ms at level 3 against the channels-first mean, torch from 5.5 to
+3.7 and 2.3 to 2.2 ms, with the same torch result bit for bit; an unfold + batched matmul was
+10-40x slower.
 """
 
 from __future__ import annotations

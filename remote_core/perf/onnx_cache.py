@@ -3,8 +3,8 @@
 Building the int8 backend (`remote_core.perf.onnx_backend.build_onnx_posenet`) exports both
 graphs, quantises them on calibration frames and measures the accuracy cost on held-out
 sequences, every time a node is configured: for the shipped checkpoint at 128 x 128 on a 2-core
-EPYC 27.1 s anew, 5.3 s from this cache (`python bench/onnx_build_time.py`, a fresh process
-each, imports included). A finished build (both graph files, the cache
+EPYC 27.1 s anew, 5.3 s from this cache (`python bench/onnx_build_time.py`, load 0.88, a fresh
+process each, imports included). A finished build (both graph files, the cache
 names, the precision that passed and its accuracy report) is kept under a key that covers
 everything the build depends on: the network's config and weights, the requested precision,
 frame stride, crop and number of calibration frames, whether the accuracy was checked, the
