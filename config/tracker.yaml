@@ -1,12 +1,16 @@
 # tracker_node parameters (a ROS 2 parameter file), every parameter at its default.
 #   ros2 run remote_ros tracker_node --ros-args --params-file config/tracker.yaml \
 #       -r image:=/camera/image_raw
-#   ros2 launch remote_ros tracker.launch.py image:=/camera/image_raw   (loads this file)
+#   ros2 launch remote_ros tracker.launch.py image:=/camera/image_raw   (loads this file;
+#       params_file:=my_tracker.yaml loads a user's copy instead)
 # (here, without the ros2 CLI: tracker_node --ros-args --params-file ... after
 # `source install/setup.bash`). "configure" parameters are read when the node is configured
 # (at start with autostart); "run time" ones also change with `ros2 param set`.
 # Descriptions and ranges: `tracker_node --help`, docs/node.md.
-remote_tracker:
+# Keyed `/**` (any node name, any namespace): it applies to remote_tracker as launched under
+# namespace:=endoscope as well as to a node renamed with __node:=. A copy of it is the
+# params_file:= of a launch.
+/**:
   ros__parameters:
     # configure: REMOTE checkpoint file; empty: the shipped remote_ros/data/remote_sim.pt
     checkpoint: ""

@@ -2,7 +2,8 @@
 # Install the package into ./install the way `colcon build --merge-install --symlink-install`
 # lays out an ament_python package:
 #   install/share/ament_index/resource_index/packages/remote_ros   (ament index marker)
-#   install/share/remote_ros/package.xml, install/share/remote_ros/{config,launch}/*
+#   install/share/remote_ros/package.xml, install/share/remote_ros/{config,launch}/* (real
+#       directories, one symlink per file: ros2launch's os.walk does not follow directory links)
 #   install/lib/remote_ros/<executables>                             (where `ros2 run` looks)
 #   install/lib/python3.11/site-packages/<packages>                  (symlinks to the sources)
 #   install/setup.bash                                               (the overlay environment)
@@ -25,9 +26,14 @@ for pkg in remote_core msg_bridge remote_ros; do
     rm -rf "${SITE/$PREFIX/$PREFIX.tmp}/$pkg"
     ln -s "$ROOT/$pkg" "${SITE/$PREFIX/$PREFIX.tmp}/$pkg"
 done
+# share/remote_ros/{config,launch} stay real directories, as colcon installs them: ros2launch
+# finds launch files with os.walk, which does not follow a directory symlink. Each file setup.py
+# installed there becomes a symlink to its source (colcon --symlink-install), so edits are live;
+# a new file needs `make setup` again.
 for dir in config launch; do
-    rm -rf "$PREFIX.tmp/share/remote_ros/$dir"
-    ln -s "$ROOT/$dir" "$PREFIX.tmp/share/remote_ros/$dir"
+    for installed in "$PREFIX.tmp/share/remote_ros/$dir"/*; do
+        ln -sfn "$ROOT/$dir/$(basename "$installed")" "$installed"
+    done
 done
 cp "$ROOT/scripts/setup.bash" "$PREFIX.tmp/setup.bash"
 rm -rf "$PREFIX"

@@ -205,7 +205,7 @@ def test_bad_parameters_name_themselves(context, overrides, message) -> None:
 
 def test_the_shipped_parameter_file_lists_every_parameter_at_its_default(context) -> None:
     path = Path(__file__).resolve().parents[1] / "config" / "tracker.yaml"
-    listed = yaml.safe_load(path.read_text())["remote_tracker"]["ros__parameters"]
+    listed = yaml.safe_load(path.read_text())["/**"]["ros__parameters"]
     assert listed == {spec.name: spec.default for spec in PARAMETERS}
     assert not {spec.name for spec in TEST_HOOKS} & set(listed)  # test hooks stay out
     node = Node(
