@@ -93,7 +93,12 @@ def test_os_walk_finds_every_launch_and_config_file_without_following_links() ->
     shipped = sorted(SOURCE.glob("launch/*.launch.*")) + sorted(SOURCE.glob("config/*"))
     assert len(shipped) >= 5
     for source in shipped:
-        (installed,) = found.get(source.name, [])  # exactly once, as ros2launch requires
+        where = found.get(source.name, [])
+        assert len(where) == 1, (
+            f"os.walk (no symlink following) finds {source.name} {len(where)} times under "
+            f"{share()}; ros2launch needs it exactly once"
+        )
+        (installed,) = where
         assert installed.parent == share() / source.parent.name
         assert installed.read_bytes() == source.read_bytes()
     assert (Path(get_package_prefix(PACKAGE)) / "lib" / PACKAGE / "tracker_node").is_file()
@@ -167,7 +172,8 @@ def test_parameter_file_applies_under_a_namespace(tmp_path: Path) -> None:
     # A user's copy of the shipped file with changed values, loaded by the node as the launch
     # file starts it under namespace:=endoscope.
     content = yaml.safe_load((share() / "config" / "tracker.yaml").read_text())
-    content["/**"]["ros__parameters"].update(base_frame="tool0", path_max_size=77)
+    (key,) = content  # whatever the shipped file's key, the copy keeps it
+    content[key]["ros__parameters"].update(base_frame="tool0", path_max_size=77)
     user_file = tmp_path / "my_tracker.yaml"
     user_file.write_text(yaml.safe_dump(content))
     context = rclpy.Context()
