@@ -146,4 +146,6 @@ def generate_launch_description() -> LaunchDescription:
         output="screen",
         condition=IfCondition(LaunchConfiguration("use_rviz")),
     )
-    return LaunchDescription([*declared, OpaqueFunction(function=_tracker), rviz])
+    # rviz2 first: without it installed, use_rviz:=true stops the launch before the node starts
+    # (a node started after the failure would be left running).
+    return LaunchDescription([*declared, rviz, OpaqueFunction(function=_tracker)])
