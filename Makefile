@@ -26,12 +26,13 @@ install/.stamp: $(VENV)/.requirements.stamp $(SOURCES)
 	@touch $@
 
 # The real `ros2` command line and `ros2 launch`, built from ../shared/vendor/ros2-tools (test
-# tools, upstream jazzy sources; about a minute, once) into build/ros2-tools (git-ignored). The
-# slow test test/test_ros2_launch.py uses them; without ../shared it is skipped and says so.
+# tools, upstream jazzy sources; built once, rebuilt when they change) into build/ros2-tools
+# (git-ignored). The slow test test/test_ros2_launch.py uses them; without ../shared it is
+# skipped and says so.
 ROS2_TOOLS_SRC ?= ../shared/vendor/ros2-tools
 ROS2_TOOLS := build/ros2-tools
 
-ros2-tools:
+ros2-tools: | $(VENV)/.requirements.stamp
 	@if [ -f $(ROS2_TOOLS_SRC)/build.sh ]; then \
 		$(MAKE) --no-print-directory $(ROS2_TOOLS)/.stamp; \
 	else \

@@ -87,7 +87,7 @@ def python_tables() -> dict[str, object]:
 def test_os_walk_finds_every_launch_and_config_file_without_following_links() -> None:
     # ros2launch's get_share_file_path_from_package: os.walk (followlinks=False) of the share dir.
     found: dict[str, list[Path]] = {}
-    for root, _dirs, files in os.walk(share()):
+    for root, _dirs, files in os.walk(share(), followlinks=False):
         for name in files:
             found.setdefault(name, []).append(Path(root) / name)
     shipped = sorted(SOURCE.glob("launch/*.launch.*")) + sorted(SOURCE.glob("config/*"))

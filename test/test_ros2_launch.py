@@ -33,7 +33,7 @@ LAUNCH_FILES = ["tracker.launch.py", "tracker.launch.xml"]
 
 @pytest.fixture(scope="module")
 def ros2_tools() -> Path:
-    """build/ros2-tools, built by `make ros2-tools` if it is not yet (about a minute)."""
+    """build/ros2-tools, built by `make ros2-tools` if it is not yet (a no-op when it is)."""
     if not (TOOLS_SOURCE / "build.sh").is_file():
         pytest.skip(
             f"{TOOLS_SOURCE} is absent: the real ros2 launch/lifecycle/param tools cannot be "
