@@ -29,6 +29,7 @@ NODE = "/endoscope/remote_tracker"
 DISCOVERY = ["--no-daemon", "--spin-time", "3"]
 CAMERA_TO_BASE = [0.01, 0.0, 0.12, 0.0, 0.0, 0.0, 1.0]
 LAUNCH_FILES = ["tracker.launch.py", "tracker.launch.xml"]
+SHIPPED_CHECKPOINT = ROOT / "remote_ros" / "data" / "remote_sim.pt"
 
 
 @pytest.fixture(scope="module")
@@ -87,9 +88,12 @@ def wait_for_state(
 
 @pytest.fixture
 def user_params(tmp_path: Path) -> Path:
-    """A user's parameter file: the shipped one (keyed /**) with two values changed."""
+    """A user's parameter file: the shipped one (keyed /**) with three values changed (the
+    checkpoint named explicitly: the empty checkpoint:= of the launch must not override it)."""
     content = yaml.safe_load((ROOT / "config" / "tracker.yaml").read_text())
-    content["/**"]["ros__parameters"].update(path_max_size=77, world_frame="odom")
+    content["/**"]["ros__parameters"].update(
+        path_max_size=77, world_frame="odom", checkpoint=str(SHIPPED_CHECKPOINT)
+    )
     path = tmp_path / "my_tracker.yaml"
     path.write_text(yaml.safe_dump(content))
     return path
@@ -142,12 +146,12 @@ def test_launch_under_a_namespace_with_a_users_file_then_lifecycle_set(
     values = yaml.safe_load(answer.stdout)[NODE]["ros__parameters"]
     assert values["world_frame"] == "odom", answer  # the user's file
     assert (values["base_frame"], values["camera_to_base"]) == ("tool0", CAMERA_TO_BASE)
-    assert (values["autostart"], values["checkpoint"]) == (False, "")  # "": the shipped one
+    assert (values["autostart"], values["checkpoint"]) == (False, str(SHIPPED_CHECKPOINT))
     for transition in ("configure", "activate"):
         answer = ask(ros2_tools, "lifecycle", "set", *DISCOVERY, NODE, transition)
         assert answer.stdout.strip() == "Transitioning successful", (answer, log.read_text())
     wait_for_state(ros2_tools, "active [3]", launch, log)
-    assert "configured:" in log.read_text()
+    assert f"configured: {SHIPPED_CHECKPOINT}" in log.read_text()
     os.killpg(launch.pid, signal.SIGINT)
     assert launch.wait(timeout=60) == 0, log.read_text()
 
