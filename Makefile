@@ -44,7 +44,7 @@ $(ROS2_TOOLS)/.stamp: $(ROS2_TOOLS_SRC)/build.sh $(wildcard $(ROS2_TOOLS_SRC)/*.
 	bash $(ROS2_TOOLS_SRC)/build.sh $(CURDIR)/$(VENV)/bin/python $(ROS2_TOOLS)
 	@touch $@
 
-test: setup ros2-tools
+test: setup
 	bash scripts/run_tests.sh -m "not slow"
 
 test-slow: setup ros2-tools
