@@ -6,6 +6,8 @@ read back with the `mcap` packages, which share no code with msg_bridge.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -118,8 +120,14 @@ def test_train_and_evaluate_on_the_robot_bag_use_its_tf_labels(tmp_path, remote,
     rows = np.loadtxt(evaluated / "ground_truth.tum")
     first = int(image_stamps()[VALID_FRAMES[0]])
     assert rows[0, 0] == pytest.approx(first / 1e9, abs=1e-6)
-    expected = world_tip(first, first, first) @ camera_to_tip_matrix()
+    # The TUM files are in the labels' frame: the robot's tool, not the camera.
+    expected = world_tip(first, first, first)
     np.testing.assert_allclose(rows[0, 1:4], expected[:3, 3], atol=1e-9)
+    estimate = np.loadtxt(evaluated / "estimate.tum")
+    np.testing.assert_allclose(estimate[0], rows[0], atol=1e-12)
+    label_frame = json.loads((evaluated / "metrics.json").read_text())["label_frame"]
+    assert label_frame["source"] == "--camera-to-tool"
+    np.testing.assert_allclose(label_frame["camera_to_tool"], camera_to_tip_matrix(), atol=1e-12)
 
 
 @pytest.mark.parametrize(

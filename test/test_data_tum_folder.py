@@ -74,7 +74,7 @@ def test_folder_without_images_is_rejected(tmp_path: Path) -> None:
 def test_open_sequence_checks_format_options_and_path(folder, tmp_path: Path) -> None:
     root, _, _ = folder
     assert set(FORMATS) == {"simcol", "endoslam", "nepose", "tum"}
-    assert format_options("nepose") == ("fps", "crop", "trajectory", "K")
+    assert format_options("nepose") == ("fps", "crop", "trajectory", "K", "camera_to_tool")
     with pytest.raises(DatasetError, match=r"unknown dataset format 'kitti'"):
         open_sequence(root, "kitti")
     with pytest.raises(DatasetError, match=r"format 'tum' takes no option\(s\) fps"):

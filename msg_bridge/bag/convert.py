@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
 from msg_bridge.bag.sequence_like import SequenceLike
@@ -32,7 +34,13 @@ class BagSummary:
 
 def _custom_data(seq: SequenceLike, compressed: bool, image_format: str) -> dict[str, str]:
     transport = f"compressed {image_format}" if compressed else "raw rgb8"
-    return {
+    camera_to_tool = getattr(seq, "camera_to_tool", None)
+    extra = {}
+    if camera_to_tool is not None:
+        # X = T_tool_cam the poses were made with (T_world_cam = T_world_tool @ X).
+        matrix = np.asarray(camera_to_tool, dtype=np.float64).tolist()
+        extra["camera_to_tool"] = json.dumps(matrix)
+    return extra | {
         "format_version": FORMAT_VERSION,
         "source_format": str(getattr(seq, "source_format", "unknown")),
         "source_path": str(getattr(seq, "source_path", "") or ""),

@@ -15,10 +15,16 @@ With ``tf_labels`` (a ``msg_bridge.bag.tf_labels.TfLabels``) the pose topic is n
 poses are the robot's TF instead, T_world_cam = T_world_tool(stamp) @ T_tool_cam, from every
 /tf and /tf_static message (``msg_bridge.tf_tree``); frames whose stamp lies outside the TF
 samples are invalid. Such a bag reports in mm unless its custom data names a unit.
+
+``camera_to_tool``: the camera-to-tool transform X (4x4 float64, metres) its poses were made
+with, T_world_cam = T_world_tool @ X: the TF labels' T_tool_cam, else the bag's custom data
+``remote.camera_to_tool`` (a 4x4 JSON list, written by `remote convert` when given one), else
+None (the poses are the labels as they stand). BagError naming the bag for a malformed one.
 """
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Iterator
 from pathlib import Path
@@ -73,6 +79,22 @@ def _read_custom_data(path: Path) -> dict[str, str]:
     return {str(k): str(v) for k, v in (info.get("custom_data") or {}).items()}
 
 
+def _stored_camera_to_tool(path: Path, custom_data: dict[str, str]) -> np.ndarray | None:
+    """The custom data's camera_to_tool (4x4 JSON list) as a matrix, None when absent."""
+    text = custom_data.get(CUSTOM_DATA_PREFIX + "camera_to_tool")
+    if text is None:
+        return None
+    try:
+        matrix = np.asarray(json.loads(text), dtype=np.float64)
+    except (json.JSONDecodeError, TypeError, ValueError) as exc:
+        raise BagError(
+            f"{path}: custom data camera_to_tool is not a 4x4 JSON list ({exc})"
+        ) from exc
+    if matrix.shape != (4, 4) or not np.all(np.isfinite(matrix)):
+        raise BagError(f"{path}: custom data camera_to_tool is not a finite 4x4 matrix")
+    return matrix
+
+
 class BagSequence:
     """A bag as a Sequence; see the module docstring. Use ``read_sequence`` to open one."""
 
@@ -112,9 +134,11 @@ class BagSequence:
         if tf_labels is None:
             self.source_format = self.custom_data.get(CUSTOM_DATA_PREFIX + "source_format", "bag")
             self.conversion = self.custom_data.get(CUSTOM_DATA_PREFIX + "conversion", "")
+            self.camera_to_tool = _stored_camera_to_tool(self.path, self.custom_data)
         else:
             self.source_format = TF_SOURCE_FORMAT
             self.conversion = tf_labels.describe()
+            self.camera_to_tool = tf_labels.T_tool_cam.copy()
         self.source_path = self.path
 
     def _index_bag(

@@ -11,11 +11,12 @@ quot_z, quot_w, and optionally ImageFrame. With ImageFrame, row r holds the pose
 ImageFrame>, and every frame needs exactly one row; without it, rows match frames by order.
 
 Frame convention (an assumption, no calibration ships with the data): the sheet gives the pose of
-the tracked endoscope in the tracking system's frame, used as camera-to-world as it stands; no
-hand-eye calibration between the marker and the camera optical frame is available, so none is
-applied. Only the unit is converted (to metres) and the quaternion reordered (x y z w -> w x y z).
-Stamps: frame i at round(i * 1e9 / fps), 20 fps (the dataset's HighCam/LowCam rate). EndoSLAM's
-intrinsics ship as MATLAB files, which this reader does not read: pass ``K`` if you have it.
+the tracked endoscope in the tracking system's frame, used as camera-to-world as it stands unless
+``camera_to_tool`` (X = T_tool_cam, 4x4, metres, from a hand-eye calibration) is given: then
+T_world_cam = T_world_tool @ X (remote_core.data.tool_frame). Only the unit is converted (to
+metres) and the quaternion reordered (x y z w -> w x y z). Stamps: frame i at
+round(i * 1e9 / fps), 20 fps (the dataset's HighCam/LowCam rate). EndoSLAM's intrinsics ship as
+MATLAB files, which this reader does not read: pass ``K`` if you have it.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from remote_core.data.files import (
 )
 from remote_core.data.options import FPS, INTRINSICS, ReaderOption
 from remote_core.data.sequence import Sequence
+from remote_core.data.tool_frame import apply_camera_to_tool
 from remote_core.data.xlsx import cell_number, is_blank, read_rows
 from remote_core.geometry import quat_to_rot
 
@@ -148,6 +150,7 @@ class EndoSlamSequence(Sequence):
         fps: float = DEFAULT_FPS,
         sheet_unit: str = "m",
         K: ArrayLike | None = None,
+        camera_to_tool: ArrayLike | None = None,
     ) -> None:
         traj = require_dir(Path(path), "EndoSLAM trajectory folder")
         frames_dir = require_dir(traj / "Frames", "EndoSLAM Frames folder")
@@ -174,11 +177,12 @@ class EndoSlamSequence(Sequence):
             source_format="endoslam",
             conversion=(
                 f"EndoSLAM pose sheet {sheet.name} (translation {sheet_unit}, quaternion x y z w) "
-                "-> camera-to-world metres, tracker frame used as is (no hand-eye calibration); "
+                "-> tool-to-world metres; "
                 f"stamps from {fps:g} fps"
             ),
             source_path=traj,
         )
+        apply_camera_to_tool(self, camera_to_tool, str(traj))
 
     def _read_frame(self, index: int) -> np.ndarray:
         return read_rgb(self._frame_paths[index])

@@ -16,9 +16,11 @@ traj.xlsx columns (0-based): 4 status ("OK", or e.g. "Too Few Markers" whose num
 5-8 quaternion w x y z, 9-11 position in millimetres. A row whose status is not "OK" gives an
 invalid pose (flag False, NaN), not an error; an OK row with a bad number is an error.
 
-Frame convention (an assumption): the tracker reports the pose of the marker on the endoscope in
-the tracker's frame. It is used as camera-to-world as it stands: no hand-eye calibration between
-marker and camera optical frame is available, so none is applied. Converted: mm -> m.
+Frame convention: each row is the pose of the tracker's marker body on the endoscope's handle in
+the tracker's frame (NOTES §6), not the camera's. Given ``camera_to_tool`` (X = T_marker_cam,
+4x4, metres, e.g. from `remote calibrate`), the poses become the camera's, T_world_cam =
+T_world_marker @ X, and X is kept as ``camera_to_tool`` (remote_core.data.tool_frame); without
+it the marker's poses are used as they stand. Converted: mm -> m (before X is applied).
 
 Frames are cropped to a square around the circular view: ``crop="center"`` (default) takes the
 centred square of side min(H, W), which for 1920x1080 is x in [420, 1500), as the authors' code
@@ -53,6 +55,7 @@ from remote_core.data.files import (
 )
 from remote_core.data.options import CROP, FPS, INTRINSICS, ReaderOption
 from remote_core.data.sequence import Sequence
+from remote_core.data.tool_frame import apply_camera_to_tool
 from remote_core.data.xlsx import cell_number, read_rows
 from remote_core.geometry import quat_to_rot
 
@@ -136,6 +139,7 @@ class NePoseSequence(Sequence):
         crop: str | tuple[int, int, int] | None = "center",
         trajectory: str | Path | None = None,
         K: ArrayLike | None = None,
+        camera_to_tool: ArrayLike | None = None,
     ) -> None:
         seq = require_dir(Path(path), "NEPose sequence folder")
         frames_dir = require_dir(seq / "Frames", "NEPose Frames folder")
@@ -184,13 +188,14 @@ class NePoseSequence(Sequence):
             native_unit="mm",
             source_format="nepose",
             conversion=(
-                "NEPose NDI export (quaternion w x y z, position mm, status) -> camera-to-world "
-                "metres, tracker frame used as is (no hand-eye calibration), non-OK rows invalid; "
+                "NEPose NDI export (quaternion w x y z, position mm, status) -> marker-to-world "
+                "metres, non-OK rows invalid; "
                 f"frames paired with rows by number; crop {crop_text}; stamps from the frame "
                 f"numbers at {fps:g} fps"
             ),
             source_path=seq,
         )
+        apply_camera_to_tool(self, camera_to_tool, str(seq))
 
     def _read_frame(self, index: int) -> np.ndarray:
         path = self._frame_paths[index]

@@ -10,7 +10,9 @@ Images are sorted by name with numbers compared numerically ("f2" before "f10") 
 the trajectory's lines by order: image i gets line i's stamp and pose, and the counts must agree.
 (Matching by order keeps one rule for every source; resample the trajectory to the frames first
 if your tracker runs at another rate.) Poses are taken as camera-to-world in metres in the
-camera optical frame, as DESIGN.md uses; nothing is converted. The file is read with
+camera optical frame, as DESIGN.md uses; nothing is converted, unless ``camera_to_tool`` (X =
+T_tool_cam, 4x4, metres) says the trajectory is a tool's (a tracker marker, a robot flange): then
+T_world_cam = T_world_tool @ X (remote_core.data.tool_frame). The file is read with
 ``remote_core.tum.read_tum``.
 """
 
@@ -32,6 +34,7 @@ from remote_core.data.files import (
 )
 from remote_core.data.options import INTRINSICS, ReaderOption
 from remote_core.data.sequence import NATIVE_UNITS, Sequence
+from remote_core.data.tool_frame import apply_camera_to_tool
 from remote_core.tum import TumFormatError, read_tum
 
 DEFAULT_TRAJECTORY = "groundtruth.txt"
@@ -61,6 +64,7 @@ class TumFolderSequence(Sequence):
         trajectory: str | Path | None = None,
         K: ArrayLike | None = None,
         native_unit: str = "m",
+        camera_to_tool: ArrayLike | None = None,
     ) -> None:
         root = require_dir(Path(path), "image folder")
         image_dir = root / "images" if (root / "images").is_dir() else root
@@ -104,6 +108,7 @@ class TumFolderSequence(Sequence):
             ),
             source_path=root,
         )
+        apply_camera_to_tool(self, camera_to_tool, str(root))
 
     def _read_frame(self, index: int) -> np.ndarray:
         return read_rgb(self._frame_paths[index])

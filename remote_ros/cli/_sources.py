@@ -13,6 +13,13 @@ With the TF-label flags (``add_tf_label_arguments``: ``--tf-world``, ``--tf-tool
 ``--camera-to-tool``, ``--tf-tolerance-ms``) every bag argument is a user's recorded bag whose
 ground truth is the robot's TF (``msg_bridge.bag.TfLabels``) instead of a pose topic; dataset
 folders and ``sim:`` specs keep their own poses.
+
+``--camera-to-tool`` alone (no ``--tf-world`` / ``--tf-tool``) says the labels of a dataset folder
+or a bag are a tool's (a tracker marker's, a flange's): X = T_tool_cam, and the camera's poses
+are T_world_cam = T_world_tool @ X (``remote_core.data.tool_frame``). ``open_sources`` applies it:
+the reader converts at the boundary (NEPose, TUM folder, EndoSLAM), a bag's labels are its poses
+with the bag's own X (custom data ``remote.camera_to_tool``) taken out. ``sim:`` specs and
+SimCol folders hold camera poses and refuse it.
 """
 
 from __future__ import annotations
@@ -24,6 +31,9 @@ from typing import TYPE_CHECKING
 from remote_ros.cli import UserError
 
 if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
+
     from msg_bridge.bag import BagSequence, TfLabels
     from msg_bridge.bag.sequence_like import SequenceLike
 
@@ -56,8 +66,10 @@ def add_tf_label_arguments(parser: argparse.ArgumentParser) -> None:
         nargs=7,
         type=float,
         metavar=("X", "Y", "Z", "QX", "QY", "QZ", "QW"),
-        help="T_tool_cam: the camera optical frame's pose in the tool frame (maps camera "
-        "points into tool coordinates), metres and a unit quaternion in ROS order x y z w",
+        help="X = T_tool_cam: the camera optical frame's pose in the tool frame (maps camera "
+        "points into tool coordinates; T_world_cam = T_world_tool @ X), metres and a unit "
+        "quaternion in ROS order x y z w. With --tf-world/--tf-tool: the robot's tool; alone: "
+        "the labels of a dataset folder or bag are the tool's (e.g. NEPose's tracker marker)",
     )
     group.add_argument(
         "--tf-tolerance-ms",
@@ -68,12 +80,47 @@ def add_tf_label_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def camera_to_tool_from_args(args: argparse.Namespace) -> NDArray[np.float64] | None:
+    """``--camera-to-tool`` X Y Z QX QY QZ QW as the 4x4 X = T_tool_cam, None when not given;
+    UserError for a bad one."""
+    from msg_bridge.bag import extrinsic_matrix
+
+    if args.camera_to_tool is None:
+        return None
+    try:
+        return extrinsic_matrix(args.camera_to_tool)
+    except ValueError as exc:
+        raise UserError(f"--camera-to-tool: {exc}") from exc
+
+
+def camera_to_tool_for_reader(args: argparse.Namespace) -> NDArray[np.float64]:
+    """``--camera-to-tool`` (given) for the dataset reader of ``args.fmt``; UserError when that
+    reader's poses are the camera's (it takes no camera_to_tool)."""
+    from remote_core.data import DatasetError, format_options
+    from remote_core.data.tool_frame import CAMERA_TO_TOOL_KEY
+
+    try:
+        takes = CAMERA_TO_TOOL_KEY in format_options(args.fmt)
+    except DatasetError as exc:
+        raise UserError(str(exc)) from exc
+    if not takes:
+        raise UserError(
+            f"--camera-to-tool does not apply to --format {args.fmt} (its poses are the "
+            "camera's); it applies to labels in a tool's frame (nepose, tum, endoslam, bag-tf)"
+        )
+    X = camera_to_tool_from_args(args)
+    assert X is not None
+    return X
+
+
 def tf_labels_from_args(args: argparse.Namespace) -> TfLabels | None:
-    """The TfLabels of the flags, None when none is given; UserError for a partial or bad set."""
-    from msg_bridge.bag import TfLabels, extrinsic_matrix
+    """The TfLabels of the flags, None when neither --tf-world nor --tf-tool is given (then
+    --camera-to-tool alone is a dataset's or bag's X, see ``camera_to_tool_from_args``);
+    UserError for a partial or bad set."""
+    from msg_bridge.bag import TfLabels
 
     values = (args.tf_world, args.tf_tool, args.camera_to_tool)
-    if all(v is None for v in values):
+    if args.tf_world is None and args.tf_tool is None:
         if args.tf_tolerance_ms is not None:
             raise UserError(f"--tf-tolerance-ms needs {', '.join(_TF_FLAGS)}")
         return None
@@ -83,10 +130,7 @@ def tf_labels_from_args(args: argparse.Namespace) -> TfLabels | None:
     tolerance = args.tf_tolerance_ms
     if tolerance is not None and not tolerance >= 0:
         raise UserError(f"--tf-tolerance-ms must be >= 0, got {tolerance}")
-    try:
-        T_tool_cam = extrinsic_matrix(args.camera_to_tool)
-    except ValueError as exc:
-        raise UserError(f"--camera-to-tool: {exc}") from exc
+    T_tool_cam = camera_to_tool_from_args(args)
     try:
         return TfLabels(
             args.tf_world,
@@ -110,16 +154,23 @@ def read_bag(path: Path, tf_labels: TfLabels | None = None) -> BagSequence:
 
 
 def open_sources(
-    specs: list[str], fmt: str = "simcol", tf_labels: TfLabels | None = None
+    specs: list[str],
+    fmt: str = "simcol",
+    tf_labels: TfLabels | None = None,
+    camera_to_tool: NDArray[np.float64] | None = None,
 ) -> list[SequenceLike]:
     """All sequences named by ``specs`` (see the module docstring), in order; bags are labelled
-    from the robot's TF when ``tf_labels`` is given."""
-    from remote_core.data import DatasetError, open_sequence
+    from the robot's TF when ``tf_labels`` is given; ``camera_to_tool`` (X, without
+    ``tf_labels``) makes every sequence's labels a tool's, its poses the camera's."""
+    from remote_core.data import DatasetError, format_options, open_sequence
+    from remote_core.data.tool_frame import CAMERA_TO_TOOL_KEY, with_camera_to_tool
     from remote_core.train.sources import SIM_PREFIX, simulate_sequence
 
     sequences: list[SequenceLike] = []
     for spec in specs:
         if spec.startswith(SIM_PREFIX):
+            if camera_to_tool is not None:
+                raise UserError(f"{spec}: --camera-to-tool does not apply to simulator poses")
             try:
                 sequences.append(simulate_sequence(spec))
             except ValueError as exc:
@@ -129,14 +180,25 @@ def open_sources(
         if not path.exists():
             raise UserError(f"{spec}: no such file or directory")
         if is_bag(path):
-            sequences.append(read_bag(path, tf_labels))
+            bag = read_bag(path, tf_labels)
+            if camera_to_tool is not None and tf_labels is None:
+                bag = with_camera_to_tool(bag, camera_to_tool)
+            sequences.append(bag)
             continue
+        options = {}
+        if camera_to_tool is not None:
+            if CAMERA_TO_TOOL_KEY not in format_options(fmt):
+                raise UserError(
+                    f"{spec}: --camera-to-tool does not apply to --format {fmt} (its poses are "
+                    "the camera's); it applies to nepose, tum, endoslam and bags"
+                )
+            options[CAMERA_TO_TOOL_KEY] = camera_to_tool
         inner = sorted(p for p in path.glob(SIMCOL_FRAMES_PREFIX + "*") if p.is_dir())
         try:
             if fmt == "simcol" and len(inner) > 1:
-                sequences.extend(open_sequence(p, fmt) for p in inner)
+                sequences.extend(open_sequence(p, fmt, **options) for p in inner)
             else:
-                sequences.append(open_sequence(path, fmt))
+                sequences.append(open_sequence(path, fmt, **options))
         except DatasetError as exc:
             raise UserError(str(exc)) from exc
     return sequences

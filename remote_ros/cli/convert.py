@@ -21,7 +21,12 @@ from remote_core.data import (
     open_sequence,
 )
 from remote_ros.cli import UserError
-from remote_ros.cli._sources import add_tf_label_arguments, read_bag, tf_labels_from_args
+from remote_ros.cli._sources import (
+    add_tf_label_arguments,
+    camera_to_tool_for_reader,
+    read_bag,
+    tf_labels_from_args,
+)
 
 if TYPE_CHECKING:
     from msg_bridge.bag.sequence_like import SequenceLike
@@ -163,6 +168,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("--format bag-tf needs --tf-world, --tf-tool and --camera-to-tool")
     if args.fmt != BAG_TF_FORMAT and tf_labels is not None:
         raise UserError("--tf-world, --tf-tool and --camera-to-tool apply only to --format bag-tf")
+    if tf_labels is None and args.camera_to_tool is not None:
+        options["camera_to_tool"] = camera_to_tool_for_reader(args)
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         seq: SequenceLike

@@ -8,6 +8,14 @@ ground-truth pose of its first frame, and the scored frames evaluated with
 reference on the same frames: every scored frame at the initial pose), ``estimate.tum`` and
 ``ground_truth.tum``, ``trajectory_3d.png``, ``trajectory_views.png``, ``errors.png`` and the
 result bag ``result_bag/`` (see ``_evaluate_outputs``).
+
+Labels in a tool's frame (``remote_core.label_frame``): X = T_tool_cam comes from
+``--camera-to-tool`` or ``--calibration FILE`` (`remote calibrate`'s YAML; its translation_scale
+multiplies the tracker's relative translations), else the checkpoint's metadata
+``camera_to_tool``, else the bag's (``remote.camera_to_tool``), else the identity. The tracker
+runs in the camera frame from T_world_tool_0 @ X; ``estimate.tum``, ``ground_truth.tum``, the
+plots, the result bag and the metrics are in the labels' frame, and ``metrics.json`` says which
+(``label_frame``).
 """
 
 from __future__ import annotations
@@ -20,10 +28,17 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from remote_ros.cli import UserError, add_frame_stride_argument
-from remote_ros.cli._sources import add_tf_label_arguments, open_sources, tf_labels_from_args
+from remote_ros.cli._sources import (
+    add_tf_label_arguments,
+    camera_to_tool_from_args,
+    open_sources,
+    tf_labels_from_args,
+)
 
 if TYPE_CHECKING:
+    from msg_bridge.bag.sequence_like import SequenceLike
     from remote_core.frames import CropSpec
+    from remote_core.label_frame import LabelFrame
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -91,6 +106,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "Runtime int8 when it passes its accuracy check)",
     )
     p.add_argument("--no-bag", action="store_true", help="skip the result bag")
+    p.add_argument(
+        "--calibration",
+        metavar="FILE",
+        help="camera-to-tool calibration YAML from `remote calibrate` (instead of "
+        "--camera-to-tool): score in the labels' tool frame, with its translation_scale applied "
+        "to the tracker's relative translations",
+    )
     add_tf_label_arguments(p)
     p.set_defaults(func=run)
 
@@ -155,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
         # An override of None is "not given": whole frames are asked for by name.
         overrides["crop"] = _crop(args.crop) or NO_CROP
     try:
-        tracker, options, _metadata = load_tracker(
+        tracker, options, metadata = load_tracker(
             checkpoint, device=args.device, override_label="option", **overrides
         )
     except (CheckpointError, ValueError) as exc:
@@ -165,7 +187,10 @@ def run(args: argparse.Namespace) -> int:
     sequences = open_sources([args.bag], args.format, tf_labels_from_args(args))
     if len(sequences) != 1:
         raise UserError(f"{args.bag}: holds {len(sequences)} sequences; evaluate one at a time")
-    seq = sequences[0]
+    labelled = sequences[0]
+    label_frame = _label_frame(args, metadata, checkpoint, labelled)
+    print(f"remote evaluate: label frame: {label_frame.source}", file=sys.stderr)
+    seq = label_frame.camera_sequence(labelled)
     stride = options.frame_stride
     crop = options.crop
     print(f"remote evaluate: tracker options: {options.describe()}", file=sys.stderr)
@@ -178,6 +203,7 @@ def run(args: argparse.Namespace) -> int:
             tracker, seq, unreadable=(BagError, FrameReadError), workers=workers
         )
         tracking_s = time.perf_counter() - started
+        trajectory = label_frame.to_labels(trajectory, labelled)
         errors = trajectory.errors(args.protocol)
         result = trajectory.metrics(args.protocol)
     except (EvaluationError, FrameError, ValueError) as exc:
@@ -192,6 +218,7 @@ def run(args: argparse.Namespace) -> int:
     table = format_table(result, unit)
     reference = held_still(trajectory).metrics("paper") if args.protocol == "paper" else None
     title = f"{seq.name} ({tracker.model.config.name}, k={stride})"
+    result["label_frame"] = label_frame.to_json()
     write_metrics_json(out / "metrics.json", result)
     if args.json:
         write_metrics_json(args.json, result)
@@ -249,6 +276,44 @@ def run(args: argparse.Namespace) -> int:
         )
         print(f"ratio to no motion (means): {ratios}")
     return 0
+
+
+def _label_frame(
+    args: argparse.Namespace, metadata: dict | None, checkpoint: Path, seq: SequenceLike
+) -> LabelFrame:
+    """X by the order --camera-to-tool / --calibration > the checkpoint's camera_to_tool > the
+    bag's > identity (module docstring); UserError naming the file for a bad one."""
+    from remote_core.data.tool_frame import camera_to_tool_from_metadata, sequence_camera_to_tool
+    from remote_core.handeye import load_calibration
+    from remote_core.label_frame import LabelFrame
+
+    if args.calibration is not None and args.camera_to_tool is not None:
+        raise UserError("--calibration and --camera-to-tool both give camera_to_tool: pick one")
+    if args.calibration is not None:
+        try:
+            calibration = load_calibration(args.calibration)
+        except ValueError as exc:
+            raise UserError(str(exc)) from exc
+        source = f"calibration:{args.calibration}"
+        return LabelFrame(calibration.camera_to_tool, source, calibration.translation_scale, source)
+    if args.camera_to_tool is not None:
+        return LabelFrame(camera_to_tool_from_args(args), "--camera-to-tool")
+    stored = (metadata or {}).get("camera_to_tool")
+    if stored is not None:
+        where = f"{checkpoint}: metadata"
+        try:
+            return LabelFrame(
+                camera_to_tool_from_metadata(stored, where), f"checkpoint:{checkpoint}"
+            )
+        except ValueError as exc:
+            raise UserError(str(exc)) from exc
+    own = sequence_camera_to_tool(seq)
+    if own is not None:
+        try:
+            return LabelFrame(own, f"bag metadata:{args.bag}")
+        except ValueError as exc:
+            raise UserError(f"{args.bag}: {exc}") from exc
+    return LabelFrame.identity()
 
 
 def _crop(words: list[str]) -> CropSpec | None:

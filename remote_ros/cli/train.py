@@ -13,7 +13,12 @@ from dataclasses import fields
 from typing import TYPE_CHECKING, Any
 
 from remote_ros.cli import UserError, add_frame_stride_argument
-from remote_ros.cli._sources import add_tf_label_arguments, open_sources, tf_labels_from_args
+from remote_ros.cli._sources import (
+    add_tf_label_arguments,
+    camera_to_tool_from_args,
+    open_sources,
+    tf_labels_from_args,
+)
 
 if TYPE_CHECKING:
     from remote_core.frames import CropSpec
@@ -259,6 +264,7 @@ def run(args: argparse.Namespace) -> int:
     """Open the data, build or resume the model, train, report where the checkpoints are."""
     import torch
 
+    from remote_core.data.tool_frame import camera_to_tool_to_list
     from remote_core.frames import parse_crop
     from remote_core.train.augment import ColorJitter
     from remote_core.train.distributed import init_distributed, shutdown_distributed
@@ -329,8 +335,10 @@ def run(args: argparse.Namespace) -> int:
         crop = _crop(args.crop) if args.crop else parse_crop((saved or {}).get("crop"))
         jitter = ColorJitter(*(4 * [args.jitter])) if args.jitter > 0 else None
         tf_labels = tf_labels_from_args(args)
-        train_sequences = open_sources(args.data, args.format, tf_labels)
-        val_sequences = open_sources(args.val, args.format, tf_labels) if args.val else []
+        camera_to_tool = camera_to_tool_from_args(args)
+        tool_x = None if tf_labels is not None else camera_to_tool
+        train_sequences = open_sources(args.data, args.format, tf_labels, tool_x)
+        val_sequences = open_sources(args.val, args.format, tf_labels, tool_x) if args.val else []
         try:
             train_set = PairDataset(
                 train_sequences,
@@ -361,6 +369,11 @@ def run(args: argparse.Namespace) -> int:
             "shared_weights": args.shared_weights or (saved or {}).get("shared_weights"),
             "flow_net_frozen": bool(frozen),
             "intrinsics": training_intrinsics(train_sequences, crop),
+            # X = T_tool_cam the labels were mapped to the camera with (T_world_cam =
+            # T_world_tool @ X); `remote evaluate` scores in that tool frame by default.
+            "camera_to_tool": (
+                None if camera_to_tool is None else camera_to_tool_to_list(camera_to_tool)
+            ),
             "notes": [*(saved or {}).get("notes", []), *notes],
         }
         if ctx.is_main:
