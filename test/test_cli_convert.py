@@ -151,3 +151,21 @@ def test_sigterm_mid_conversion_leaves_nothing(tmp_path: Path, simcol: Path) -> 
     result = subprocess.run([sys.executable, "-c", script], env=os.environ, timeout=120)
     assert result.returncode == 143
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sc"]
+
+
+def test_nepose_with_camera_to_tool_stores_x_in_the_bag(tmp_path: Path) -> None:
+    """--camera-to-tool X Y Z QX QY QZ QW: the bag holds camera poses (marker @ X) and X in
+    its metadata, so `remote evaluate` can score in the marker's frame."""
+    poses = random_poses(3, seed=4)
+    root = write_nepose(tmp_path / "n", poses, np.ones(3, bool), random_frames(3, 32, 18))
+    x = ["0.1", "0.0", "-0.05", "0.0", "0.0", "0.70710678", "0.70710678"]
+    result = remote("--format", "nepose", root, tmp_path / "bag", "--camera-to-tool", *x, "--quiet")
+    assert result.returncode == 0, result.stderr
+    bag = read_sequence(tmp_path / "bag")
+    X = np.array([[0.0, -1, 0, 0.1], [1, 0, 0, 0], [0, 0, 1, -0.05], [0, 0, 0, 1]])
+    np.testing.assert_allclose(bag.camera_to_tool, X, atol=1e-7)
+    np.testing.assert_allclose(bag.poses, poses @ X, atol=1e-6)
+    assert read_sequence(tmp_path / "bag").custom_data["remote.camera_to_tool"].startswith("[[")
+    refused = remote("--format", "simcol", root, tmp_path / "b2", "--camera-to-tool", *x)
+    assert refused.returncode == 2
+    assert "--camera-to-tool does not apply to --format simcol" in refused.stderr

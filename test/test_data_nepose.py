@@ -172,3 +172,23 @@ def test_missing_trajectory_and_frames_are_named(nepose, tmp_path: Path) -> None
     seq = NePoseSequence(seq_dir, trajectory=seq_dir / "moved.xlsx")
     with pytest.raises(FrameReadError, match=r"0003.jpg: frame is 10x10"):
         seq.frame(3)
+
+
+def test_camera_to_tool_makes_the_marker_poses_the_cameras(nepose) -> None:
+    """NEPose rows are the marker's pose: with X = T_marker_cam the poses become the camera's
+    (T_world_cam = T_world_marker @ X, after mm -> m) and the labels stay recoverable."""
+    from remote_core.data.tool_frame import label_poses
+
+    seq_dir, poses, valid = nepose
+    X = np.eye(4)
+    X[:3, :3] = [[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]]
+    X[:3, 3] = [0.15, -0.02, 0.01]
+    seq = open_sequence(seq_dir, "nepose", camera_to_tool=X)
+    np.testing.assert_allclose(seq.poses[valid], poses[valid] @ X, atol=1e-12)
+    assert np.isnan(seq.poses[~valid]).all()
+    np.testing.assert_allclose(label_poses(seq)[valid], poses[valid], atol=1e-12)
+    np.testing.assert_array_equal(seq.camera_to_tool, X)
+    assert "camera_to_tool" in seq.conversion
+    assert open_sequence(seq_dir, "nepose").camera_to_tool is None
+    with pytest.raises(DatasetError, match=r"seq07: camera_to_tool is not a rigid"):
+        open_sequence(seq_dir, "nepose", camera_to_tool=np.diag([1.0, 1.0, 2.0, 1.0]))
