@@ -159,3 +159,56 @@ def test_evaluate_reports_a_bad_checkpoint_in_one_line(bag, tmp_path):
     done = _remote("evaluate", str(bag), "--checkpoint", str(bad), "--out", str(tmp_path / "o"))
     assert done.returncode == 2
     assert "bad.pt" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_evaluate_scores_in_the_tool_frame_of_a_calibration_or_checkpoint(
+    bag, checkpoint, tmp_path, capsys
+):
+    """--calibration FILE (X and translation_scale) > checkpoint metadata camera_to_tool >
+    identity: the TUM files hold the labels as read and the camera chain mapped by inv(X),
+    starting at the first label, its translations scaled by the calibration's scale."""
+    from remote_core.geometry import invert_pose, make_pose, quat_exp, quat_to_rot
+    from remote_core.handeye import HandEyeCalibration, save_calibration
+    from remote_core.models.checkpoint import load_checkpoint
+    from remote_ros.cli import main
+
+    axis = np.array([0.3, -0.8, 0.5]) / np.linalg.norm([0.3, -0.8, 0.5])
+    X = make_pose(quat_to_rot(quat_exp(axis * np.radians(140.0) / 2)), [0.12, -0.05, 0.06])
+    calib = tmp_path / "calib.yaml"
+    save_calibration(HandEyeCalibration(X, 0.5, 0.1, 1e-4, 1.5, 40, "test"), calib)
+    model, _ = load_checkpoint(checkpoint)
+    with_x = tmp_path / "with_x.pt"
+    save_checkpoint(with_x, model, {"frame_stride": 4, "camera_to_tool": X.tolist()})
+
+    def evaluate(name: str, ckpt, *flags: str) -> tuple[dict, np.ndarray, np.ndarray]:
+        out = tmp_path / name
+        args = ["evaluate", str(bag), "--checkpoint", str(ckpt), "--out", str(out), "--no-bag"]
+        assert main([*args, "--threads", "1", "--workers", "1", *flags]) == 0
+        _, est = read_tum(out / "estimate.tum")
+        _, gt = read_tum(out / "ground_truth.tum")
+        return json.loads((out / "metrics.json").read_text()), est, gt
+
+    camera_metrics, camera_est, labels = evaluate("camera", checkpoint)
+    assert camera_metrics["label_frame"]["source"].startswith("identity")
+    tool_metrics, tool_est, tool_gt = evaluate("tool", with_x, "--calibration", str(calib))
+    assert tool_metrics["label_frame"]["source"] == f"calibration:{calib}"
+    assert tool_metrics["label_frame"]["translation_scale"] == 0.5
+    np.testing.assert_allclose(tool_gt, labels, atol=1e-9)  # the labels as read
+    np.testing.assert_allclose(tool_est[0], labels[0], atol=1e-9)
+    # The same network motions (the camera chain is estimate @ X), translations scaled by 0.5.
+    camera_motion = invert_pose(camera_est[0]) @ camera_est
+    tool_motion = invert_pose(tool_est[0] @ X) @ tool_est @ X
+    np.testing.assert_allclose(tool_motion[:, :3, :3], camera_motion[:, :3, :3], atol=1e-5)
+    np.testing.assert_allclose(tool_motion[:, :3, 3], 0.5 * camera_motion[:, :3, 3], atol=1e-6)
+    assert tool_metrics["ATE"]["mean"] != pytest.approx(camera_metrics["ATE"]["mean"], rel=1e-3)
+    from_ckpt, _, _ = evaluate("ckpt", with_x)
+    assert from_ckpt["label_frame"]["source"] == f"checkpoint:{with_x}"
+    assert from_ckpt["ROT"]["mean"] == pytest.approx(tool_metrics["ROT"]["mean"], rel=1e-4)
+    np.testing.assert_allclose(from_ckpt["label_frame"]["camera_to_tool"], X, atol=1e-12)
+
+    capsys.readouterr()
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("camera_to_tool: {translation: [0, 0, 0]}\n")
+    args = ["evaluate", str(bag), "--checkpoint", str(checkpoint), "--out", str(tmp_path / "b")]
+    assert main([*args, "--calibration", str(bad), "--threads", "1"]) == 2
+    assert f"{bad}: not a camera-to-tool calibration" in capsys.readouterr().err
