@@ -62,20 +62,19 @@ def keyframe_runs(trajectory: Trajectory) -> list[tuple[NDArray[np.int64], NDArr
 
 def hand_eye_pairs(
     trajectory: Trajectory, labels: ArrayLike, spans: Sequence[int] = DEFAULT_SPANS
-) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
-    """(A, B, independent_fraction) over every keyframe run of ``trajectory`` against the
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """(A, B, independent) over every keyframe run of ``trajectory`` against the
     tool ``labels`` [N, 4, 4] (NaN where not valid: those pairs are dropped by the solver)."""
     labels = np.asarray(labels, dtype=np.float64)
-    A_all, B_all, independent = [], [], 0.0
+    A_all, B_all, independent = [], [], []
     for keys, camera in keyframe_runs(trajectory):
-        A, B, fraction = span_pairs(labels[keys], camera, spans)
+        A, B, mask = span_pairs(labels[keys], camera, spans)
         A_all.append(A)
         B_all.append(B)
-        independent += fraction * len(A)
+        independent.append(mask)
     if not A_all:
-        return np.zeros((0, 4, 4)), np.zeros((0, 4, 4)), 1.0
-    A, B = np.concatenate(A_all), np.concatenate(B_all)
-    return A, B, (independent / len(A)) if len(A) else 1.0
+        return np.zeros((0, 4, 4)), np.zeros((0, 4, 4)), np.zeros(0, bool)
+    return np.concatenate(A_all), np.concatenate(B_all), np.concatenate(independent)
 
 
 def calibrate_sequence(
@@ -96,7 +95,7 @@ def calibrate_sequence(
     """
     labelled = _LabelsAsPoses(sequence)
     trajectory = track_sequence(tracker, labelled, unreadable=unreadable, workers=workers)
-    A, B, fraction = hand_eye_pairs(trajectory, labelled.poses, spans)
+    A, B, independent = hand_eye_pairs(trajectory, labelled.poses, spans)
     valid = np.isfinite(A).all(axis=(1, 2))
     if not valid.any():
         raise HandEyeError(
@@ -110,5 +109,5 @@ def calibrate_sequence(
         estimate_scale=estimate_scale,
         lever_prior=lever_prior,
         source=source,
-        independent_fraction=fraction,
+        independent=independent,
     )

@@ -60,9 +60,9 @@ def test_pairs_from_the_tracked_runs_recover_x() -> None:
     labels = camera @ invert_pose(X_TRUE)
     labels[200] = np.nan  # an invalid label: its pairs are dropped, not the run
     pairs = [(a, a + 4) for a in range(0, 240, 4)] + [(a, a + 4) for a in range(260, 496, 4)]
-    A, B, fraction = hand_eye_pairs(_trajectory(camera, pairs), labels)
-    assert 0 < fraction < 1 and not np.isfinite(A).all()
-    calibration = solve_hand_eye(A, B, independent_fraction=fraction)
+    A, B, independent = hand_eye_pairs(_trajectory(camera, pairs), labels)
+    assert 0 < independent.sum() < len(A) and not np.isfinite(A).all()
+    calibration = solve_hand_eye(A, B, independent=independent)
     error = rotation_angle(calibration.camera_to_tool[:3, :3].T @ X_TRUE[:3, :3])
     assert math.degrees(float(error)) < 1e-5
     np.testing.assert_allclose(calibration.camera_to_tool[:3, 3], X_TRUE[:3, 3], atol=1e-7)

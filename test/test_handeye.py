@@ -60,7 +60,7 @@ def nasal_camera_poses() -> np.ndarray:
 
 
 def _pairs(camera: np.ndarray, seed: int, label_noise: bool = True, camera_noise: bool = True):
-    """(A, B, independent_fraction) at spans 1, 4, 16 of stride-4 keyframes."""
+    """(A, B, independent) at spans 1, 4, 16 of stride-4 keyframes."""
     rng = np.random.default_rng(seed)
     tool = camera @ invert_pose(X_TRUE)
     if label_noise:  # marker RMS 0.1 mm, and its orientation error on the lever
@@ -82,8 +82,8 @@ def _errors(cal: HandEyeCalibration) -> tuple[float, float, float]:
 
 
 def test_exact_motions_recover_x_and_scale_exactly(nasal_camera_poses: np.ndarray) -> None:
-    A, B, fraction = _pairs(nasal_camera_poses, 0, label_noise=False, camera_noise=False)
-    cal = solve_hand_eye(A, B, independent_fraction=fraction)
+    A, B, independent = _pairs(nasal_camera_poses, 0, label_noise=False, camera_noise=False)
+    cal = solve_hand_eye(A, B, independent=independent)
     rot, scale, lever = _errors(cal)
     assert rot < 1e-5 and scale < 1e-8 and lever < 1e-7
     assert cal.lever_axes_estimated == 3
@@ -93,8 +93,8 @@ def test_exact_motions_recover_x_and_scale_exactly(nasal_camera_poses: np.ndarra
 def test_noisy_labels_and_camera_recover_x_within_tolerance(
     nasal_camera_poses: np.ndarray,
 ) -> None:
-    A, B, fraction = _pairs(nasal_camera_poses, 3)
-    cal = solve_hand_eye(A, B, independent_fraction=fraction, source="sim")
+    A, B, independent = _pairs(nasal_camera_poses, 3)
+    cal = solve_hand_eye(A, B, independent=independent, source="sim")
     rot, scale, lever = _errors(cal)
     assert rot < 3.0, rot
     assert scale < 0.08, cal.translation_scale
@@ -105,12 +105,12 @@ def test_noisy_labels_and_camera_recover_x_within_tolerance(
 
 
 def test_gross_outliers_are_down_weighted(nasal_camera_poses: np.ndarray) -> None:
-    A, B, fraction = _pairs(nasal_camera_poses, 3)
+    A, B, independent = _pairs(nasal_camera_poses, 3)
     rng = np.random.default_rng(5)
     bad = rng.choice(len(B), size=len(B) // 10, replace=False)
     B = B.copy()
     B[bad] = _perturb(rng, B[bad], 5e-3, math.radians(5.0))
-    rot, scale, lever = _errors(solve_hand_eye(A, B, independent_fraction=fraction))
+    rot, scale, lever = _errors(solve_hand_eye(A, B, independent=independent))
     # Measured 1.3 deg, 8.0 %, 16 mm with 10 % of the pairs wild (5 mm, 5 deg).
     assert rot < 3.0 and scale < 0.10 and lever < 0.020, (rot, scale, lever)
 
@@ -161,8 +161,8 @@ def test_too_few_pairs_and_bad_shapes() -> None:
 
 
 def test_yaml_round_trip(tmp_path, nasal_camera_poses: np.ndarray) -> None:
-    A, B, fraction = _pairs(nasal_camera_poses, 3)
-    cal = solve_hand_eye(A, B, independent_fraction=fraction, source="tracker:x.pt")
+    A, B, independent = _pairs(nasal_camera_poses, 3)
+    cal = solve_hand_eye(A, B, independent=independent, source="tracker:x.pt")
     path = tmp_path / "calib.yaml"
     save_calibration(cal, path)
     back = load_calibration(path)

@@ -46,7 +46,7 @@ ROTATION_NOISE_FLOOR_DEG = 0.05
 TRANSLATION_NOISE_FLOOR_M = 1.4e-4
 """Least per-pair translation noise assumed (label metres): 0.1 mm per pose, two poses a pair."""
 
-MAX_ROTATION_STD_DEG = 2.0
+MAX_ROTATION_STD_DEG = 3.0
 """Refuse when the rotation of X about its worst-determined axis has a larger 1-sigma (deg)."""
 
 MAX_LEVER_STD_M = 0.01
@@ -113,7 +113,7 @@ def solve_hand_eye(
     translation_noise_floor_m: float = TRANSLATION_NOISE_FLOOR_M,
     max_rotation_std_deg: float = MAX_ROTATION_STD_DEG,
     max_lever_std_m: float = MAX_LEVER_STD_M,
-    independent_fraction: float = 1.0,
+    independent: ArrayLike | None = None,
     iterations: int = 50,
 ) -> HandEyeCalibration:
     """Solve A_i X = X B_i for X = T_tool_cam (see the module docstring).
@@ -122,24 +122,34 @@ def solve_hand_eye(
     ``camera_motions`` [N, 4, 4]: B_i, the same intervals' camera motions (optical frame, the
     camera's own translation unit). ``estimate_scale``: fit s (label m per camera m), else s = 1.
     ``lever_prior`` [3]: t_X (metres) kept where the rotations cannot determine it (default 0).
-    ``independent_fraction``: the share of the pairs' information that is independent (1 for
-    disjoint intervals; ``span_pairs`` gives it for overlapping spans): the 1-sigma figures and
-    the refusal use the information scaled by it. Pairs with a non-finite motion are dropped.
-    Raises HandEyeError (fewer than MIN_PAIRS usable
-    pairs, no translation, or X's rotation 1-sigma above ``max_rotation_std_deg``) and
-    ValueError for wrong shapes.
+    ``independent`` [N] bool: the pairs whose errors are independent (disjoint intervals, e.g.
+    ``span_pairs``' shortest span; None: all). Every pair enters the fit; the rotation's
+    1-sigma, the conditioning and the refusal use the independent pairs' information only,
+    since chained spans share errors (and a tracker's bias) that would otherwise count many
+    times; the lever's 1-sigma uses every pair's information scaled by the independent share.
+    Pairs with a non-finite motion are dropped.
+    Raises HandEyeError (fewer than MIN_PAIRS usable pairs, no translation, or X's rotation
+    1-sigma above ``max_rotation_std_deg``) and ValueError for wrong shapes.
     """
     A = _as_motions(tool_motions, "tool_motions")
     B = _as_motions(camera_motions, "camera_motions")
     if len(A) != len(B):
         raise ValueError(f"tool_motions has {len(A)} pairs, camera_motions {len(B)}")
+    mask = np.ones(len(A), bool) if independent is None else np.asarray(independent, bool)
+    if mask.shape != (len(A),):
+        raise ValueError(f"independent: expected {len(A)} flags, got shape {mask.shape}")
     finite = np.isfinite(A).all(axis=(1, 2)) & np.isfinite(B).all(axis=(1, 2))
-    A, B = A[finite], B[finite]
+    A, B, mask = A[finite], B[finite], mask[finite]
     n = len(A)
     if n < MIN_PAIRS:
         raise HandEyeError(
             f"hand-eye needs at least {MIN_PAIRS} pairs with finite motions, got {n}"
         )
+    if not mask.any():
+        raise HandEyeError("hand-eye: none of the independent pairs has finite motions")
+    # The lever is determined by the labels' rotations over every span; its 1-sigma counts the
+    # pairs' information at the share of independent ones.
+    independent_share = float(mask.mean())
     prior = np.zeros(3) if lever_prior is None else np.asarray(lever_prior, dtype=np.float64)
     if prior.shape != (3,) or not np.all(np.isfinite(prior)):
         raise ValueError(f"lever_prior: expected 3 finite numbers, got {prior.tolist()}")
@@ -175,7 +185,8 @@ def solve_hand_eye(
             t_A,
             R_X @ t_B[..., None],
             lever_J,
-            independent_fraction * weight_t / sigma_t**2,
+            weight_t / sigma_t**2,
+            independent_share * weight_t / sigma_t**2,
             prior,
             estimate_scale,
             scale,
@@ -197,22 +208,23 @@ def solve_hand_eye(
     # Information about a small rotation d of X (R_X -> exp(d) R_X): sum w [c]_x^T [c]_x over
     # the camera vectors c mapped into the tool frame, each normalised by its noise.
     c = np.concatenate([w_B @ R_X.T / sigma_w, scale * (t_B @ R_X.T) / sigma_t])
-    cw = np.concatenate([weight_w, weight_t])
+    cw = np.concatenate([weight_w * mask, weight_t * mask])
     S = _skew(c)
-    info = np.einsum("n,nji,njk->ik", cw, S, S) * independent_fraction
+    info = np.einsum("n,nji,njk->ik", cw, S, S)
     eig = np.clip(np.linalg.eigvalsh(info), 0.0, None)
     condition = math.sqrt(eig[-1] / eig[0]) if eig[0] > 0 else math.inf
     rotation_std_deg = math.degrees(1.0 / math.sqrt(eig[0])) if eig[0] > 0 else math.inf
-    total_rotation_deg = math.degrees(float(np.linalg.norm(w_A, axis=1).sum()))
+    # Over the independent pairs: their intervals tile the recording once.
+    total_rotation_deg = math.degrees(float(np.linalg.norm(w_A[mask], axis=1).sum()))
     if rotation_std_deg > max_rotation_std_deg:
-        direction_spread = _direction_spread_deg(t_A)
+        direction_spread = _direction_spread_deg(t_A[mask])
         raise HandEyeError(
             f"hand-eye: the motion does not determine X's rotation: its 1-sigma about the "
             f"worst axis is {rotation_std_deg:.3g} deg (limit {max_rotation_std_deg:g}), "
             f"condition {condition:.3g}; the labels rotate {total_rotation_deg:.2f} deg in all "
-            f"over {n} pairs and their translation directions spread {direction_spread:.2f} deg "
-            "(RMS from the mean); record motion that turns the scope or moves it along more "
-            "than one direction"
+            f"over {int(mask.sum())} independent pairs and their translation directions "
+            f"spread {direction_spread:.2f} deg (RMS from the mean); record motion that turns "
+            "the scope or moves it along more than one direction"
         )
     residual_rot = rotation_angle(np.swapaxes(R_A @ R_X, -1, -2) @ (R_X @ R_B))
     r_t = t_A - scale * (t_B @ R_X.T) - lever_J @ t_X
@@ -232,7 +244,7 @@ def solve_hand_eye(
 
 def span_pairs(
     tool_poses: ArrayLike, camera_poses: ArrayLike, spans: Sequence[int] = (1, 4, 16)
-) -> tuple[Array, Array, float]:
+) -> tuple[Array, Array, NDArray[np.bool_]]:
     """Hand-eye pairs over several spans of one sequence's keyframes.
 
     ``tool_poses`` [N, 4, 4]: the labels T_world_tool at N keyframes; ``camera_poses``
@@ -240,8 +252,8 @@ def span_pairs(
     tracker's chained relative motions from the identity). For each span m, every keyframe i
     with i + m < N gives A = inv(tool_i) @ tool_{i+m} and B = inv(cam_i) @ cam_{i+m}: longer
     spans rotate more, which is what determines the lever t_X and, through it, the scale.
-    Returns (A [M, 4, 4], B [M, 4, 4], independent_fraction): the fraction is the number of
-    disjoint intervals (sum over spans of (N - 1) // m) over M, for ``solve_hand_eye``.
+    Returns (A [M, 4, 4], B [M, 4, 4], independent [M]): the shortest span's pairs, disjoint
+    consecutive intervals, are the independent ones (``solve_hand_eye``'s ``independent``).
     """
     tool = _as_motions(tool_poses, "tool_poses")
     camera = _as_motions(camera_poses, "camera_poses")
@@ -249,18 +261,18 @@ def span_pairs(
         raise ValueError(f"tool_poses has {len(tool)} keyframes, camera_poses {len(camera)}")
     if any(int(m) < 1 for m in spans):
         raise ValueError(f"spans: expected positive integers, got {list(spans)}")
-    A, B, independent = [], [], 0
+    A, B, independent = [], [], []
+    shortest = min(int(m) for m in spans) if len(spans) else 1
     for m in sorted({int(m) for m in spans}):
         start = np.arange(len(tool) - m)
         if start.size == 0:
             continue
         A.append(relative_pose(tool[start], tool[start + m]))
         B.append(relative_pose(camera[start], camera[start + m]))
-        independent += (len(tool) - 1) // m
+        independent.append(np.full(start.size, m == shortest))
     if not A:
-        return np.zeros((0, 4, 4)), np.zeros((0, 4, 4)), 1.0
-    A_all, B_all = np.concatenate(A), np.concatenate(B)
-    return A_all, B_all, independent / len(A_all)
+        return np.zeros((0, 4, 4)), np.zeros((0, 4, 4)), np.zeros(0, bool)
+    return np.concatenate(A), np.concatenate(B), np.concatenate(independent)
 
 
 def _fit_scale_lever(
@@ -268,6 +280,7 @@ def _fit_scale_lever(
     rotated_t_B: Array,
     lever_J: Array,
     weights: Array,
+    info_weights: Array,
     prior: Array,
     estimate_scale: bool,
     scale: float,
@@ -275,8 +288,9 @@ def _fit_scale_lever(
 ) -> tuple[float, Array, Array, float]:
     """Weighted least squares of t_A = s (R_X t_B) + lever_J t_X for s (if estimated) and the
     components of t_X the rotations determine (1-sigma below ``max_lever_std_m``), the rest at
-    ``prior``. Returns (s, t_X, basis [3, k] of the estimated components, worst 1-sigma)."""
-    info = np.einsum("n,nji,njk->ik", weights, lever_J, lever_J)
+    ``prior``; the 1-sigma from ``info_weights`` (the independent pairs'). Returns (s, t_X,
+    basis [3, k] of the estimated components, worst 1-sigma)."""
+    info = np.einsum("n,nji,njk->ik", info_weights, lever_J, lever_J)
     eigval, eigvec = np.linalg.eigh(info)
     with np.errstate(divide="ignore"):
         std = np.where(eigval > 0, 1.0 / np.sqrt(np.maximum(eigval, 1e-300)), np.inf)
