@@ -89,8 +89,10 @@ def test_calibrate_argument_errors_are_one_line(tmp_path: Path, capsys) -> None:
 def test_calibrate_on_the_simulator_writes_a_yaml_or_refuses_with_the_reason(
     tmp_path: Path,
 ) -> None:
-    """The shipped tracker on a rendered nasal sequence whose labels are the camera's (X = I):
-    it either refuses, naming the input and the conditioning, or writes a YAML that loads."""
+    """The shipped tracker on a rendered nasal sequence whose labels are the camera's (X = I).
+    Measured (this test's command): it refuses, the rotation's 1-sigma 5.2 deg; its
+    unconstrained fit is 34 deg off, about the viewing axis. A better tracker must give X
+    within 5 deg of the identity, or refuse naming the input and the conditioning."""
     out = tmp_path / "calib.yaml"
     done = _remote("sim:0:200:nasal", "--out", out, "--threads", "2")
     if done.returncode == 2:
@@ -100,3 +102,5 @@ def test_calibrate_on_the_simulator_writes_a_yaml_or_refuses_with_the_reason(
         assert done.returncode == 0, done.stderr
         calibration = load_calibration(out)
         assert calibration.pairs > 0 and "condition" in done.stdout
+        angle = rotation_angle(calibration.camera_to_tool[:3, :3])
+        assert math.degrees(float(angle)) < 5.0

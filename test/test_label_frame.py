@@ -150,3 +150,33 @@ def test_metadata_form_round_trips_and_bad_values_name_the_source() -> None:
         camera_to_tool_from_metadata([[1, 0], [0, 1]], "bag")
     with pytest.raises(ValueError, match=r"bag: camera_to_tool is not JSON"):
         camera_to_tool_from_metadata("[[1, 0", "bag")
+
+
+def test_evaluate_takes_x_from_flags_then_checkpoint_then_bag(tmp_path) -> None:
+    from remote_core.handeye import HandEyeCalibration, save_calibration
+    from remote_ros.cli import UserError
+    from remote_ros.cli.evaluate import _label_frame
+
+    calib = tmp_path / "c.yaml"
+    save_calibration(HandEyeCalibration(X_ROTATION, 0.5, 0.1, 1e-4, 1.5, 40, "t"), calib)
+    bag = SimpleNamespace(camera_to_tool=X_LEVER)
+    ckpt = {"camera_to_tool": X_ROTATION.tolist()}
+
+    def args(**given):
+        return SimpleNamespace(
+            **({"calibration": None, "camera_to_tool": None, "bag": "b"} | given)
+        )
+
+    xyzw = [0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+    assert _label_frame(args(camera_to_tool=xyzw), ckpt, "k.pt", bag).source == "--camera-to-tool"
+    from_file = _label_frame(args(calibration=str(calib)), ckpt, "k.pt", bag)
+    assert from_file.source == f"calibration:{calib}" and from_file.translation_scale == 0.5
+    assert _label_frame(args(), ckpt, "k.pt", bag).source == "checkpoint:k.pt"
+    from_bag = _label_frame(args(), {}, "k.pt", bag)
+    assert from_bag.source == "bag metadata:b"
+    np.testing.assert_array_equal(from_bag.camera_to_tool, X_LEVER)
+    assert _label_frame(args(), None, "k.pt", SimpleNamespace()).is_identity
+    with pytest.raises(UserError, match="pick one"):
+        _label_frame(args(camera_to_tool=xyzw, calibration=str(calib)), None, "k.pt", bag)
+    with pytest.raises(UserError, match=r"k\.pt: metadata: camera_to_tool is not a rigid"):
+        _label_frame(args(), {"camera_to_tool": np.diag([2.0, 1, 1, 1]).tolist()}, "k.pt", bag)
