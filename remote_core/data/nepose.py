@@ -189,7 +189,8 @@ class NePoseSequence(Sequence):
             source_format="nepose",
             conversion=(
                 "NEPose NDI export (quaternion w x y z, position mm, status) -> marker-to-world "
-                "metres, non-OK rows invalid; "
+                "metres (the tracker marker's pose; without a hand-eye camera_to_tool it stands "
+                "for the camera's), non-OK rows invalid; "
                 f"frames paired with rows by number; crop {crop_text}; stamps from the frame "
                 f"numbers at {fps:g} fps"
             ),
