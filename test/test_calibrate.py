@@ -86,6 +86,7 @@ def test_calibrate_argument_errors_are_one_line(tmp_path: Path, capsys) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)
 def test_calibrate_on_the_simulator_writes_a_yaml_or_refuses_with_the_reason(
     tmp_path: Path,
 ) -> None:
