@@ -22,6 +22,7 @@ from remote_core.data.tool_frame import label_poses
 from remote_core.evaluate import Trajectory, track_sequence
 from remote_core.geometry import chain_poses
 from remote_core.handeye import HandEyeCalibration, HandEyeError, solve_hand_eye, span_pairs
+from remote_core.handeye.solve import MAX_ROTATION_STD_DEG
 from remote_core.tracker import Tracker
 
 DEFAULT_SPANS = (1, 4, 16)
@@ -84,6 +85,7 @@ def calibrate_sequence(
     spans: Sequence[int] = DEFAULT_SPANS,
     estimate_scale: bool = True,
     lever_prior: ArrayLike | None = None,
+    max_rotation_std_deg: float = MAX_ROTATION_STD_DEG,
     source: str = "tracker",
     unreadable: tuple[type[Exception], ...] = (),
     workers: int = 1,
@@ -91,7 +93,8 @@ def calibrate_sequence(
     """Track ``sequence`` (labels = a tool's poses) and solve X (module docstring).
 
     Raises HandEyeError when the tracker gave too few pairs or the motion does not determine X
-    (the message says why), EvaluationError when the sequence has no valid label.
+    (the rotation's 1-sigma above ``max_rotation_std_deg``; inf accepts any, the result keeps
+    the figures), EvaluationError when the sequence has no valid label.
     """
     labelled = _LabelsAsPoses(sequence)
     trajectory = track_sequence(tracker, labelled, unreadable=unreadable, workers=workers)
@@ -108,6 +111,7 @@ def calibrate_sequence(
         B,
         estimate_scale=estimate_scale,
         lever_prior=lever_prior,
+        max_rotation_std_deg=max_rotation_std_deg,
         source=source,
         independent=independent,
     )

@@ -82,6 +82,8 @@ def test_calibrate_argument_errors_are_one_line(tmp_path: Path, capsys) -> None:
     assert "missing does not exist" in capsys.readouterr().err
     assert main(["calibrate", "sim:0:8", "--out", out, "--spans", "0"]) == 2
     assert "--spans must be positive" in capsys.readouterr().err
+    assert main(["calibrate", "sim:0:8", "--out", out, "--max-rotation-std", "0"]) == 2
+    assert "--max-rotation-std must be > 0" in capsys.readouterr().err
     assert not list(tmp_path.iterdir())
 
 

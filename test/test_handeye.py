@@ -134,6 +134,12 @@ def test_refuses_one_translation_direction_with_a_few_degrees_of_rotation() -> N
         solve_hand_eye(A, B)
 
 
+def test_an_infinite_limit_returns_the_ill_conditioned_fit_with_its_figures() -> None:
+    A, B = _straight_line_pairs(rotation_deg_per_pair=0.03)
+    cal = solve_hand_eye(A, B, max_rotation_std_deg=math.inf)
+    assert cal.rotation_std_deg > 3.0 and cal.condition > 3.0
+
+
 def test_same_straight_line_with_enough_rotation_is_solved() -> None:
     A, B = _straight_line_pairs(rotation_deg_per_pair=1.0)
     cal = solve_hand_eye(A, B)

@@ -67,6 +67,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--no-scale", action="store_true", help="do not estimate the translation scale (1.0)"
     )
+    p.add_argument(
+        "--max-rotation-std",
+        type=float,
+        default=3.0,
+        metavar="DEG",
+        help="refuse when the 1-sigma of X's rotation about its worst axis exceeds this "
+        "(default 3; inf writes the best fit whatever its figures, which the YAML keeps)",
+    )
     p.add_argument("--device", default="cpu", help="torch device (default cpu)")
     p.add_argument("--threads", default="auto", metavar="N", help="CPU threads (default auto)")
     add_tf_label_arguments(p)
@@ -87,6 +95,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.camera_to_tool is not None:
         raise UserError("--camera-to-tool is what calibrate estimates; leave it out")
+    if not args.max_rotation_std > 0:
+        raise UserError(f"--max-rotation-std must be > 0, got {args.max_rotation_std}")
     if any(m < 1 for m in args.spans):
         raise UserError(f"--spans must be positive, got {args.spans}")
     if args.tf_world is not None or args.tf_tool is not None:
@@ -120,6 +130,7 @@ def run(args: argparse.Namespace) -> int:
             spans=args.spans,
             estimate_scale=not args.no_scale,
             lever_prior=args.lever_prior,
+            max_rotation_std_deg=args.max_rotation_std,
             source=f"tracker:{checkpoint}",
             unreadable=(BagError, FrameReadError),
         )
