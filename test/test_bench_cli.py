@@ -8,6 +8,8 @@ docs/benchmarks.md); these tests check that every figure is measured and reporte
 from __future__ import annotations
 
 import json
+import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -20,9 +22,11 @@ from remote_core.frames import prepare_frame
 from remote_core.geometry import vec_to_pose
 from remote_core.models import build_model, get_config
 from remote_core.models.checkpoint import save_checkpoint
+from remote_core.perf import bench
 from remote_core.perf.bench import bench_model
 from remote_core.perf.stages import STAGES, naive_pair, stage_calls
 from remote_core.perf.timing import Timing, measure, merge, peak_rss_bytes, reset_peak_rss
+from remote_core.tracker import Tracker
 from remote_ros.cli import main
 from remote_ros.node_bench import node_overhead
 
@@ -125,6 +129,41 @@ def test_bench_model_resizes_a_checkpoint_with_its_weights(tmp_path, model) -> N
     assert metadata == {}
 
 
+PAIR_DELAY_S = 0.05
+
+
+def test_the_workers_figure_times_every_timed_pair_and_only_counts_those(
+    model, monkeypatch
+) -> None:
+    """Each pair head made PAIR_DELAY_S slower (a sleep: the GIL is free, so two workers can
+    overlap two) and its start and end recorded: the timed window holds every timed pair, from
+    the first one's start to the last one's end, and the report counts the pairs timed."""
+    tracker = Tracker(model, frame_stride=2, frame_period_ns=bench.FRAME_PERIOD_NS)
+    net_class = type(tracker.model)
+    pair_head = net_class.pair_head
+    calls: list[tuple[int, float, float]] = []  # (thread, start, end) in perf_counter seconds
+    lock = threading.Lock()
+
+    def slow_pair_head(self, *args, **kwargs):
+        began = time.perf_counter()
+        time.sleep(PAIR_DELAY_S)
+        result = pair_head(self, *args, **kwargs)
+        with lock:
+            calls.append((threading.get_ident(), began, time.perf_counter()))
+        return result
+
+    monkeypatch.setattr(net_class, "pair_head", slow_pair_head)
+    result = bench._workers_rate(tracker, frames(3), workers=2, pairs=6, warmup=1)
+    assert (result["workers"], result["pairs"]) == (2, 6)
+    assert len(calls) == (1 + 2) + 6  # warm-up stream (warmup + workers pairs), then the timed
+    timed = sorted(calls, key=lambda call: call[1])[-6:]
+    assert len({thread for thread, _, _ in timed}) == 2  # the pairs ran on both workers
+    span_s = max(end for _, _, end in timed) - min(start for _, start, _ in timed)
+    assert span_s >= 3 * PAIR_DELAY_S  # 6 pairs, at most 2 at a time
+    assert result["wall_s"] >= span_s - 1e-3, (result, span_s)  # 1e-3: the report's rounding
+    assert result["pairs_per_s"] <= 6 / span_s * 1.01, (result, span_s)
+
+
 def test_node_overhead_times_receive_and_publish_through_rclpy() -> None:
     result = node_overhead(
         frames(1, 120, 160)[0], frame_stride=4, path_length=50, repeats=3, warmup=1
@@ -143,6 +182,7 @@ def test_node_overhead_times_receive_and_publish_through_rclpy() -> None:
 
 def test_remote_bench_quick_reports_every_figure(tmp_path, capsys) -> None:
     out = tmp_path / "bench" / "result.json"
+    began = time.monotonic()
     code = main(
         [
             "bench",
@@ -162,11 +202,12 @@ def test_remote_bench_quick_reports_every_figure(tmp_path, capsys) -> None:
             str(out),
         ]
     )
+    took_s = time.monotonic() - began
     assert code == 0
     result = json.loads(out.read_text())
     workers = result["workers"]
-    assert workers["workers"] == 2 and workers["pairs"] == 8 and workers["wall_s"] > 0
-    assert workers["pairs_per_s"] == pytest.approx(workers["pairs"] / workers["wall_s"], rel=1e-2)
+    assert workers["workers"] == 2 and workers["pairs"] == 8
+    assert 0 < workers["wall_s"] < took_s  # a part of this run (its timing: the test above)
     assert workers["speedup"] == pytest.approx(
         workers["pairs_per_s"] / result["baseline_pairs_per_s"], rel=1e-2
     )

@@ -20,9 +20,23 @@ def _per_frame_motion(config: SimConfig) -> tuple[np.ndarray, np.ndarray]:
     )
 
 
+# NOTES §6, per frame at 30 fps of a hand-held nasal endoscope: (low, high) of the real
+# figures. The simulator is held to them widened by SAMPLING: four seeds of 400 frames are a
+# small sample (one seed's median ranges 0.10-0.33 mm); pooled over 16 seeds the translation
+# median is 0.21 mm and its p90 0.40 mm, above the real figures (measured 2026-12-22 with
+# Simulation(SimConfig(scene="nasal", size=(16, 16), frames=400, seed=s)).poses, s < 16).
+REAL_MM_MEDIAN, REAL_MM_P90 = (0.17, 0.19), (0.29, 0.35)
+REAL_DEG_MEDIAN, REAL_DEG_P90 = (0.04, 0.07), (0.07, 0.13)
+SAMPLING = 0.1
+
+
+def _within_real(value: float, real: tuple[float, float]) -> bool:
+    return (1 - SAMPLING) * real[0] <= value <= (1 + SAMPLING) * real[1]
+
+
 def test_nasal_motion_matches_real_nasal_endoscopy() -> None:
-    """NOTES §6: per frame at 30 fps, translation median 0.17-0.19 mm (p90 0.29-0.35), rotation
-    median 0.04-0.07 deg (p90 0.07-0.13); pooled over seeds the profile lands near those."""
+    """Pooled over four seeds, the per-frame translation and rotation (median, p90) lie within
+    NOTES §6's real nasal figures, widened by SAMPLING."""
     mm, deg = zip(
         *(
             _per_frame_motion(SimConfig(scene="nasal", size=(16, 16), frames=400, seed=seed))
@@ -31,10 +45,13 @@ def test_nasal_motion_matches_real_nasal_endoscopy() -> None:
         strict=True,
     )
     mm, deg = np.concatenate(mm), np.concatenate(deg)
-    assert 0.13 <= np.median(mm) <= 0.23
-    assert 0.25 <= np.percentile(mm, 90) <= 0.42
-    assert 0.035 <= np.median(deg) <= 0.08
-    assert 0.06 <= np.percentile(deg, 90) <= 0.16
+    figures = {
+        "mm median": (np.median(mm), REAL_MM_MEDIAN),
+        "mm p90": (np.percentile(mm, 90), REAL_MM_P90),
+        "deg median": (np.median(deg), REAL_DEG_MEDIAN),
+        "deg p90": (np.percentile(deg, 90), REAL_DEG_P90),
+    }
+    assert all(_within_real(value, real) for value, real in figures.values()), figures
 
 
 def test_colon_moves_faster_than_nasal_and_motion_scale_scales() -> None:
@@ -59,6 +76,60 @@ def _detail(rgb: np.ndarray) -> float:
     return float(cv2.Laplacian(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), cv2.CV_64F).var())
 
 
+def _nasal_frame(size: int = 64, **render: object) -> np.ndarray:
+    """Frame 0 (HxWx3 uint8) of a still nasal sequence (seed 2) with ``render`` options."""
+    config = SimConfig(scene="nasal", size=(size, size), frames=2, seed=2,
+                       render=RenderOptions(**render))  # fmt: skip
+    return Simulation(config).frame(0).rgb.astype(np.float64)
+
+
+def _zoomed(image: np.ndarray, scale: float) -> np.ndarray:
+    """``image`` magnified by ``scale`` about its centre (same size)."""
+    height, width = image.shape[:2]
+    matrix = cv2.getRotationMatrix2D(((width - 1) / 2, (height - 1) / 2), 0, scale)
+    return cv2.warpAffine(image.astype(np.float32), matrix, (width, height), flags=cv2.INTER_LINEAR)
+
+
+def test_barrel_distortion_magnifies_the_centre_and_blanks_the_corners() -> None:
+    """k1 = 0.2: near the centre a pixel at radius r shows the pinhole image at r / 1.2 (the
+    centre magnified 1.2x), and the corners, beyond the inscribed circle, map outside the
+    pinhole image (black)."""
+    plain, distorted = _nasal_frame(96), _nasal_frame(96, distortion=0.2)
+    centre = (slice(36, 60), slice(36, 60))
+
+    def error(scale: float) -> float:
+        return float(np.abs(_zoomed(plain, scale)[centre] - distorted[centre]).mean())
+
+    assert error(1.2) < 0.25 * error(1.0) < 0.25 * error(1 / 1.2), [
+        error(s) for s in (1.2, 1.0, 1 / 1.2)
+    ]
+    corners = distorted[[0, 0, -1, -1], [0, -1, 0, -1]]
+    assert corners.max() == 0 and plain[[0, 0, -1, -1], [0, -1, 0, -1]].max() > 0
+
+
+def _blockiness(image: np.ndarray) -> float:
+    """Mean horizontal step across JPEG's 8-pixel block edges over the mean step elsewhere."""
+    steps = np.abs(np.diff(image.mean(axis=2), axis=1))
+    at_edges = steps[:, 7::8]
+    return float(at_edges.mean() / np.delete(steps, np.s_[7::8], axis=1).mean())
+
+
+def test_jpeg_adds_block_artefacts_that_grow_as_the_quality_falls() -> None:
+    plain = _nasal_frame(96)
+    low, high = _nasal_frame(96, jpeg_quality=30), _nasal_frame(96, jpeg_quality=90)
+    assert _blockiness(plain) < 1.2 < 1.5 < _blockiness(low), (_blockiness(plain), _blockiness(low))
+    assert 0 < np.abs(high - plain).mean() < np.abs(low - plain).mean()
+
+
+def test_colour_gain_shifts_the_white_balance_channel_by_channel() -> None:
+    """Gains (1.2, 0.9, 0.8): red brighter, green and blue darker, blue the most (the tone curve
+    compresses the ratios, so they are ordered, not equal to the gains)."""
+    plain = _nasal_frame().reshape(-1, 3).mean(axis=0)
+    gained = _nasal_frame(colour_gain=(1.2, 0.9, 0.8)).reshape(-1, 3).mean(axis=0)
+    red, green, blue = gained / plain
+    assert red > 1.02 and 0.98 > green > blue, (red, green, blue)
+
+
 def test_degradations_change_the_image_and_are_deterministic() -> None:
     # Motion x6 so that one frame period moves the image by pixels (motion blur shows).
     base = SimConfig(scene="nasal", size=(64, 64), frames=8, seed=2, motion_scale=6.0)
@@ -80,19 +151,7 @@ def test_degradations_change_the_image_and_are_deterministic() -> None:
             assert _detail(first) < 0.95 * _detail(plain), options
         else:
             assert np.abs(first.astype(int) - plain).mean() > 0.5, options
-    masked = (
-        Simulation(
-            SimConfig(
-                scene="nasal",
-                size=(64, 64),
-                frames=2,
-                seed=2,
-                render=(RenderOptions(fov_mask=True, fov_diameter=0.8)),
-            )
-        )
-        .frame(0)
-        .rgb
-    )
+    masked = _nasal_frame(fov_mask=True, fov_diameter=0.8)
     assert masked[32, 2].max() == 0 and masked[32, 32].max() > 0
 
 
