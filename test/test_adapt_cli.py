@@ -47,6 +47,11 @@ def test_adapt_moves_only_the_flow_network_and_records_it(tmp_path) -> None:
     info = metadata["adapted"]
     assert info["from"] == str(source) and info["pairs"] == 7 and info["epochs_completed"] == 2
     assert metadata["crop"] == "center" and metadata["frame_stride"] == 2
+    # The fine-tuning must lower the error against the TV-L1 labels it trains on (the random
+    # flow net starts far from them), as reported on stdout and recorded in the checkpoint.
+    before_px, after_px = info["epe_vs_tvl1_px_before"], info["epe_vs_tvl1_px_after"]
+    assert 0 < after_px < 0.9 * before_px, (before_px, after_px)
+    assert f"{before_px:.3f} -> {after_px:.3f} px" in result.stdout
     before, after = model.state_dict(), adapted.state_dict()
     flow_keys = {
         f"{name}.{key}"
