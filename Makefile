@@ -25,7 +25,7 @@ install/.stamp: $(VENV)/.requirements.stamp $(SOURCES)
 	@touch $@
 
 test: setup
-	bash scripts/run_tests.sh -m "not slow"
+	bash scripts/run_tests.sh --default-set
 
 test-slow: setup
 	bash scripts/run_tests.sh -m "slow"

@@ -1,8 +1,14 @@
 """Shared fixtures: every test gets its own ROS domain and localhost-only discovery, and no ONNX
 Runtime build cache (each build is made anew, as a test expects; the cache's own test turns it
 on); one torch thread where asked; the small random REMOTE net of the backend and pipeline
-tests; the `remote` command run in-process."""
+tests; the `remote` command run in-process.
 
+Under pytest-xdist (`scripts/run_tests.sh --default-set`) each worker draws its domain ids from
+its own residue class, so two tests running at once on two workers never share a domain, and
+each worker runs torch on one thread (two workers on two cores: a second thread each would
+only contend)."""
+
+import os
 import random
 from types import SimpleNamespace
 
@@ -13,10 +19,26 @@ import torch
 _DOMAIN_IDS = range(1, 230)
 
 
+def _worker_domain_ids() -> range:
+    """The domain ids this process may use: all of them, or under xdist the worker's share."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")  # "gw0", "gw1", ...
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if not worker.startswith("gw") or workers < 2:
+        return _DOMAIN_IDS
+    index = int(worker[2:]) % workers
+    return range(_DOMAIN_IDS.start + index, _DOMAIN_IDS.stop, workers)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        torch.set_num_threads(1)
+
+
 @pytest.fixture(autouse=True)
 def ros_domain_id(monkeypatch: pytest.MonkeyPatch) -> int:
-    """A random ROS_DOMAIN_ID per test, so parallel test runs on one machine never meet."""
-    domain_id = random.SystemRandom().choice(_DOMAIN_IDS)
+    """A random ROS_DOMAIN_ID per test, so parallel test runs on one machine never meet (the
+    worker's share of the ids under xdist)."""
+    domain_id = random.SystemRandom().choice(_worker_domain_ids())
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain_id))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     return domain_id
