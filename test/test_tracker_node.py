@@ -135,6 +135,7 @@ def test_executable_resolves_through_the_ament_index() -> None:
 
 
 @pytest.mark.e2e
+@pytest.mark.slow  # in-process sibling: test_tracker_node_in_process.py
 @pytest.mark.parametrize("pair_workers", [1, 2])
 def test_poses_path_odom_reset_and_initial_pose(
     checkpoint: Path, node_process: list, pair_workers: int
@@ -252,6 +253,7 @@ def test_poses_path_odom_reset_and_initial_pose(
 
 
 @pytest.mark.e2e
+@pytest.mark.slow  # in-process sibling: test_tracker_node_in_process.py
 def test_a_slow_node_drops_frames_and_says_so(checkpoint: Path, node_process: list) -> None:
     delay_s = 0.25
     proc = start_node(
