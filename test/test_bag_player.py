@@ -82,6 +82,7 @@ def x_of(raw: bytes) -> float:
     return deserialize_message(raw, PoseStamped).pose.position.x
 
 
+@pytest.mark.slow  # wall-clock timing; the schedule's logic: the fake-clock tests below
 def test_player_honours_rate_start_offset_topics_and_qos_override(tmp_path: Path) -> None:
     # /a: 20 poses 100 ms apart (recorded reliable); /b: strings at the same times.
     messages = []
@@ -135,9 +136,117 @@ def test_player_honours_rate_start_offset_topics_and_qos_override(tmp_path: Path
     wall_s = np.array([t for t, _ in arrivals])
     # Robust line fit (a busy machine may delay a callback or two).
     slope = theilslopes(wall_s, bag_s).slope
-    assert slope == pytest.approx(0.5, abs=0.05)  # --rate 2: half the recorded spacing
+    assert slope == pytest.approx(0.5, abs=0.1)  # --rate 2: half the recorded spacing
     residuals = wall_s - slope * bag_s
-    assert np.median(np.abs(residuals - np.median(residuals))) < 0.02
+    assert np.median(np.abs(residuals - np.median(residuals))) < 0.05
+
+
+class _FakeClock:
+    """Monotonic time that moves only when the player waits (``stop.wait``) or a publish
+    takes time: the player's schedule, free of the machine's load."""
+
+    def __init__(self) -> None:
+        self.now_ns = 7 * S
+
+    def monotonic_ns(self) -> int:
+        return self.now_ns
+
+    def monotonic(self) -> float:
+        return self.now_ns / S
+
+    # The stop event's side.
+    def is_set(self) -> bool:
+        return False
+
+    def wait(self, seconds: float | None = None) -> bool:
+        self.now_ns += round((seconds or 0.0) * S)
+        return False
+
+
+class _TimedPublisher:
+    """A publisher's stand-in that records the clock at each publish; publish number
+    ``stall_at`` takes ``stall_ns`` (a busy machine)."""
+
+    def __init__(self, real, clock: _FakeClock, stall_at: int, stall_ns: int) -> None:
+        self._real, self._clock = real, clock
+        self._stall_at, self._stall_ns = stall_at, stall_ns
+        self.times_ns: list[int] = []
+        self.payloads: list[bytes] = []
+
+    def publish(self, data: bytes) -> None:
+        self.times_ns.append(self._clock.now_ns)
+        self.payloads.append(data)
+        if len(self.times_ns) == self._stall_at + 1:
+            self._clock.now_ns += self._stall_ns
+
+    def __getattr__(self, name: str):
+        return getattr(self._real, name)
+
+
+def test_the_player_publishes_at_recorded_time_over_rate_and_a_stall_does_not_shift_the_rest(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The schedule behind the DDS test's slope and jitter (slow), on a fake clock: with
+    --rate 2 --start-offset 0.5 each message is due (stamp - start) / 2 after the start; a
+    publish that stalls 0.3 s makes the messages due meanwhile go at once, and the later ones
+    keep their times (the schedule is absolute, so delays never accumulate)."""
+    import rclpy
+
+    stall_at, stall_ns = 4, 3 * S // 10
+    bag = write_bag(tmp_path / "bag", [("/a", POSE, BAG_START_NS + i * S // 10, pose_msg(i))
+                                       for i in range(20)])  # fmt: skip
+    clock = _FakeClock()
+    monkeypatch.setattr(bag_player, "time", clock)
+    rclpy.init()
+    try:
+        with closing(open_bag(bag)) as reader:
+            topics, _ = bag_player.select_topics(reader, ["/a"])
+            options = bag_player.PlayOptions(rate=2.0, start_offset_s=0.5, qos="reliable")
+            player = bag_player.BagPlayer(topics, options)
+            timed = _TimedPublisher(player._topic_publishers["/a"], clock, stall_at, stall_ns)
+            player._topic_publishers["/a"] = timed
+            began_ns = clock.now_ns
+            sent = player.play(reader, clock)
+            player.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    assert sent == {"/a": 15}
+    assert timed.payloads == bag_bytes(bag, "/a")[5:]  # recorded 0.5 s and later
+    due_ns = [began_ns + (i * S // 10 - S // 2) // 2 for i in range(5, 20)]
+    expected, free_ns = [], 0
+    for index, due in enumerate(due_ns):
+        expected.append(max(due, free_ns))
+        free_ns = expected[-1] + (stall_ns if index == stall_at else 0)
+    assert np.abs(np.array(timed.times_ns) - expected).max() <= 1000, (timed.times_ns, expected)
+    assert expected[stall_at + 1] > due_ns[stall_at + 1]  # the stall did delay some
+    assert expected[-1] == due_ns[-1]  # and the schedule caught up
+
+
+def test_acked_mode_never_waits_for_the_clock(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """--acked plays a 29 s bag without waiting for any message's recorded time: on the fake
+    clock all 30 messages go out with no time passing (what makes it faster than recorded)."""
+    import rclpy
+
+    bag = write_bag(tmp_path / "bag", [("/a", POSE, BAG_START_NS + i * S, pose_msg(i))
+                                       for i in range(30)])  # fmt: skip
+    clock = _FakeClock()
+    monkeypatch.setattr(bag_player, "time", clock)
+    rclpy.init()
+    try:
+        with closing(open_bag(bag)) as reader:
+            topics, _ = bag_player.select_topics(reader)
+            player = bag_player.BagPlayer(topics, bag_player.PlayOptions(acked=True))
+            timed = _TimedPublisher(player._topic_publishers["/a"], clock, -1, 0)
+            player._topic_publishers["/a"] = timed
+            began_ns = clock.now_ns
+            sent = player.play(reader, clock)
+            player.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    assert sent == {"/a": 30} and timed.payloads == bag_bytes(bag, "/a")
+    assert set(timed.times_ns) == {began_ns}
 
 
 def test_player_loops_publishes_clock_offers_recorded_qos_and_stops_on_sigint(
@@ -185,6 +294,7 @@ def test_player_loops_publishes_clock_offers_recorded_qos_and_stops_on_sigint(
     assert (np.diff(clock) < 0).sum() >= 2  # time jumps back at each new pass
 
 
+@pytest.mark.slow  # wall-clock timing; the logic: test_acked_mode_never_waits_for_the_clock
 def test_acked_mode_plays_faster_than_recorded_and_loses_nothing(tmp_path: Path) -> None:
     stamps = [BAG_START_NS + i * S for i in range(30)]  # 29 s recorded
     bag = write_bag(tmp_path / "bag", [("/a", POSE, t, pose_msg(i)) for i, t in enumerate(stamps)])
@@ -212,7 +322,7 @@ def test_acked_mode_plays_faster_than_recorded_and_loses_nothing(tmp_path: Path)
     assert code == 0, log
     assert received == bag_bytes(bag, "/a")
     assert clock_ns == stamps  # in acked mode /clock steps to each message's stamp
-    assert took < 15, f"acked playback of a 29 s bag took {took:.1f} s"
+    assert took < 25, f"acked playback of a 29 s bag took {took:.1f} s"
 
 
 def _truncated(tmp_path: Path) -> Path:

@@ -76,6 +76,40 @@ def reason_counts(answers: list) -> Counter[str]:
     return stats.by_reason
 
 
+def test_hostile_images_in_process_are_counted_and_the_valid_frames_tracked(
+    checkpoint: Path,
+) -> None:
+    """The DDS test's logic (one round of the plan) with the node in this process
+    (`node_in_process.py`): every message accounted for by kind, the offline tracker's poses."""
+    from node_in_process import tracker_node_in_process
+
+    plan = build_plan(rounds=1)
+    answers = offline_answers(checkpoint, plan, frame_stride=1)
+    expected = [(a.stamp_ns, a.pose) for a in answers if a is not None and a.is_estimate]
+    params = ("frame_stride:=1", "diagnostics_period:=0.1")
+    with tracker_node_in_process(checkpoint, *params) as (_node, link):
+        assert link.wait_ready()
+        run_plan(link, plan, answers)
+        assert link.wait_settled(), link.values()
+        assert link.wait_for(lambda: len(link.poses.messages) >= len(expected), 60.0)
+        assert link.wait_for(lambda: link.count("published") == len(expected), 60.0)
+        values = link.values()
+    tracked = len(tracked_frames(plan))
+    assert (int(values["received"]), int(values["processed"])) == (len(plan), tracked)
+    assert values["dropped"] == "0" and values["errors"] == "0", values
+    for kind, count in rejected_by_class(plan).items():
+        assert int(values[f"bad_{kind}"]) == count, (kind, values)
+    for name, count in reason_counts(answers).items():
+        assert int(values[name]) == count, (name, values)
+    got = [(stamp_to_ns(m.header.stamp), pose_to_matrix(m)) for m in link.poses.messages]
+    assert [s for s, _ in got] == [s for s, _ in expected]
+    for (_, pose), (_, want) in zip(got, expected, strict=True):
+        np.testing.assert_allclose(pose, want, atol=1e-6)
+    checked, problems = output_problems(link)
+    assert problems == [] and checked >= 3 * len(expected)
+
+
+@pytest.mark.slow  # in-process sibling: the test above
 @pytest.mark.e2e
 def test_node_survives_hostile_images_and_tracks_the_valid_frames(checkpoint: Path) -> None:
     proc = start_tracker_node(checkpoint, "frame_stride:=1", "diagnostics_period:=0.1")

@@ -25,6 +25,7 @@ import torch
 from diagnostic_msgs.msg import DiagnosticStatus
 
 from msg_bridge import image as msg_image
+from msg_bridge.pose import pose_to_matrix
 from msg_bridge.stamp import stamp_to_ns
 from msg_bridge.types import rclpy_types
 from remote_core.evaluate import track_sequence
@@ -116,6 +117,47 @@ def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt")
 
 
+SIBLING_SLOTS, SIBLING_WIDTH, SIBLING_HEIGHT = 28, 160, 96
+
+
+def test_bad_frames_between_valid_ones_cost_no_pose_in_process(checkpoint: Path) -> None:
+    """The live stream's logic with the node in this process (`node_in_process.py`), fed one
+    frame slot (frame, then malformed message) at a time once the node has accounted for the
+    last: nothing is dropped, so the node must publish exactly the poses of an offline Tracker
+    fed the decodable frames, and count every malformed message by kind."""
+    from node_in_process import tracker_node_in_process
+
+    from remote_core.tracker import Tracker
+
+    stream = build_stream(SIBLING_SLOTS, SIBLING_HEIGHT, SIBLING_WIDTH, 2_000_000_000,
+                          33_333_333, rclpy_types())  # fmt: skip
+    refused = Counter(outcome_of(msg) for _, msg in stream)
+    del refused["track"]
+    offline = Tracker.from_checkpoint(checkpoint, frame_stride=STRIDE)
+    answers = [offline.push(msg_image.image_to_frame(msg), stamp_to_ns(msg.header.stamp))
+               for _, msg in stream if outcome_of(msg) == "track"]  # fmt: skip
+    expected = [(a.stamp_ns, a.pose) for a in answers if a is not None and a.is_estimate]
+    assert len(expected) >= SIBLING_SLOTS // STRIDE
+    with tracker_node_in_process(checkpoint, "diagnostics_period:=0.1") as (_node, link):
+        assert link.wait_ready(60.0)
+        for index in range(0, len(stream), 2):
+            for _, msg in stream[index : index + 2]:
+                link.publish(msg)
+            assert link.wait_settled(60.0), link.values()
+        assert link.wait_for(lambda: link.count("published") == len(link.poses.messages), 60.0)
+        values = link.values()
+    assert values["dropped"] == "0" and values["errors"] == "0", values
+    assert int(values["bad"]) == sum(refused.values()), values
+    for kind, count in refused.items():
+        assert int(values[f"bad_{kind}"]) == count, (kind, values)
+    got = [(stamp_to_ns(m.header.stamp), pose_to_matrix(m)) for m in link.poses.messages]
+    assert [stamp for stamp, _ in got] == [stamp for stamp, _ in expected]
+    for (_, pose), (_, want) in zip(got, expected, strict=True):
+        np.testing.assert_allclose(pose, want, atol=1e-6)
+    assert values["lost"] == "0", values
+
+
+@pytest.mark.slow  # in-process sibling: the test above
 @pytest.mark.e2e
 def test_a_live_stream_with_bad_frames_between_the_valid_ones_keeps_giving_poses(
     checkpoint: Path,
@@ -173,8 +215,12 @@ def test_a_live_stream_with_bad_frames_between_the_valid_ones_keeps_giving_poses
     stamps = [stamp_to_ns(m.header.stamp) for m in link.poses.messages]
     if values["dropped"] == "0":
         assert len(stamps) >= keyframes / 2, (len(stamps), keyframes, values)
-    candidates = int(values["processed"]) - int(values["skipped"])
-    assert len(stamps) >= max(5, candidates / 2), (len(stamps), candidates, values)
+    # With drops: the node still takes at least half the valid frames, and gives a pose for at
+    # least half of the keyframe candidates it took (no floor: 5 poses once passed here).
+    valid = sum(kind == "valid" for kind, _ in stream)
+    assert int(values["processed"]) - int(values["rejected"]) >= valid / 2, (valid, values)
+    candidates = int(values["processed"]) - int(values["skipped"]) - int(values["rejected"])
+    assert len(stamps) >= candidates / 2, (len(stamps), candidates, values)
     assert set(stamps) <= valid_stamps and stamps == sorted(stamps)
     assert int(values["published"]) == len(stamps)
     checked, problems = output_problems(link)
