@@ -144,10 +144,31 @@ def pose_rows(poses: np.ndarray) -> np.ndarray:
     return rows
 
 
-@pytest.mark.e2e
+def _poses_from_the_node(link: NodeLink, seq, want_stamps: np.ndarray) -> list:
+    """Publish every frame of ``seq`` to the node, waiting for each keyframe's pose (so none is
+    dropped); the pose messages received."""
+    types = rclpy_types()
+    assert link.wait_ready(), "the node's topics did not match"
+    for index, stamp in enumerate(seq.stamps_ns.tolist()):
+        link.publish(rgb_to_image(seq.frame(index), stamp, "camera_optical", types))
+        if stamp in want_stamps:
+            assert link.wait_for(
+                lambda stamp=stamp: any(
+                    stamp_to_ns(m.header.stamp) == stamp for m in link.poses.messages
+                ),
+                60.0,
+            ), f"no pose for stamp {stamp}"
+    return list(link.poses.messages)
+
+
+@pytest.mark.parametrize(
+    "node_runs",
+    ["in_process", pytest.param("as_process", marks=[pytest.mark.e2e, pytest.mark.slow])],
+)
 def test_node_over_dds_equals_remote_evaluate_with_a_cropped_checkpoint(
-    tmp_path: Path, capsys
+    tmp_path: Path, capsys, node_runs: str
 ) -> None:
+    """The node (in this process, or its own over DDS: slow) against `remote evaluate`."""
     threads = torch.get_num_threads()
     try:
         run = tmp_path / "run"
@@ -222,28 +243,21 @@ def test_node_over_dds_equals_remote_evaluate_with_a_cropped_checkpoint(
         torch.set_num_threads(threads)
 
     x, y, z, qw, qx, qy, qz = pose_to_vec(seq.poses[0])
-    node = start_tracker_node(
-        checkpoint, "precision:=fp32", f"initial_pose:=[{x}, {y}, {z}, {qx}, {qy}, {qz}, {qw}]"
-    )
-    types = rclpy_types()
-    try:
-        with ros_node("options_test") as (test_node, executor):
-            link = NodeLink(test_node, executor)
-            assert link.wait_ready(), "the node's topics did not match"
-            for index, stamp in enumerate(seq.stamps_ns.tolist()):
-                link.publish(rgb_to_image(seq.frame(index), stamp, "camera_optical", types))
-                if stamp in want_stamps:  # wait for each keyframe's pose: none is dropped
-                    assert link.wait_for(
-                        lambda stamp=stamp: any(
-                            stamp_to_ns(m.header.stamp) == stamp for m in link.poses.messages
-                        ),
-                        60.0,
-                    ), f"no pose for stamp {stamp}"
-            messages = list(link.poses.messages)
-    finally:
-        code, output = stop(node, signal.SIGINT)
-    assert code == 0 and "Traceback" not in output, output
-    assert "frame_stride=2 (checkpoint)" in output and "crop=center (checkpoint)" in output
+    params = ("precision:=fp32", f"initial_pose:=[{x}, {y}, {z}, {qx}, {qy}, {qz}, {qw}]")
+    if node_runs == "in_process":
+        from node_in_process import tracker_node_in_process
+
+        with tracker_node_in_process(checkpoint, *params) as (_node, link):
+            messages = _poses_from_the_node(link, seq, want_stamps)
+    else:
+        node = start_tracker_node(checkpoint, *params)
+        try:
+            with ros_node("options_test") as (test_node, executor):
+                messages = _poses_from_the_node(NodeLink(test_node, executor), seq, want_stamps)
+        finally:
+            code, output = stop(node, signal.SIGINT)
+        assert code == 0 and "Traceback" not in output, output
+        assert "frame_stride=2 (checkpoint)" in output and "crop=center (checkpoint)" in output
 
     got_stamps = [stamp_to_ns(m.header.stamp) for m in messages]
     assert got_stamps == want_stamps.tolist()
