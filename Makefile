@@ -45,7 +45,7 @@ $(ROS2_TOOLS)/.stamp: $(ROS2_TOOLS_SRC)/build.sh $(wildcard $(ROS2_TOOLS_SRC)/*.
 	@touch $@
 
 test: setup
-	bash scripts/run_tests.sh -m "not slow"
+	bash scripts/run_tests.sh --default-set
 
 test-slow: setup ros2-tools
 	bash scripts/run_tests.sh -m "slow"
