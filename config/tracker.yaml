@@ -25,7 +25,7 @@ remote_tracker:
     # configure: inference engine: torch, onnxruntime (CPU; encoder and pair head exported
     # at start-up), auto (torch on a GPU or an AMX CPU, else ONNX Runtime int8 when it
     # passes its accuracy check)
-    backend: "torch"
+    backend: "auto"
     # configure: k: a pose for every k-th frame by stamp (the paper: 4); 0: the
     # checkpoint's training stride (4 without one)
     frame_stride: 0

@@ -114,7 +114,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ),
     ParamSpec(
         "backend",
-        "torch",
+        "auto",
         "inference engine: torch, onnxruntime (CPU; encoder and pair head exported at "
         "start-up), auto (torch on a GPU or an AMX CPU, else ONNX Runtime int8 when it "
         "passes its accuracy check)",

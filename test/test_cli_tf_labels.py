@@ -112,6 +112,8 @@ def test_train_and_evaluate_on_the_robot_bag_use_its_tf_labels(tmp_path, remote,
         "--no-bag",
         "--threads",
         "1",
+        "--backend",
+        "torch",
     )
     assert done.returncode == 0, done.stderr
     assert "ATE (mm)" in done.stdout

@@ -53,7 +53,7 @@ def test_player_node_recorder_equal_remote_evaluate(tmp_path: Path) -> None:
 
     node = start(
         "tracker_node", "--ros-args", "-r", "image:=/camera/image_raw",
-        "-p", f"checkpoint:={checkpoint}", "-p", "torch_threads:=1",
+        "-p", f"checkpoint:={checkpoint}", "-p", "torch_threads:=1", "-p", "backend:=torch",
         "-p", f"initial_pose:=[{x}, {y}, {z}, {qx}, {qy}, {qz}, {qw}]",
     )  # fmt: skip
     recorded = tmp_path / "recorded"
@@ -86,7 +86,7 @@ def test_player_node_recorder_equal_remote_evaluate(tmp_path: Path) -> None:
 
     evaluated = tmp_path / "evaluate"
     run("remote", "evaluate", str(bag), "--checkpoint", str(checkpoint), "--out", str(evaluated),
-        "--no-bag")  # fmt: skip
+        "--no-bag", "--backend", "torch")  # fmt: skip
     want_stamps, want_poses = read_tum(evaluated / "estimate.tum")
     assert len(want_stamps) == 9  # frames 0, 4, ..., 32
     np.testing.assert_array_equal(got_stamps, want_stamps)

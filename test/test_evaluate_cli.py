@@ -70,6 +70,8 @@ def test_evaluate_writes_metrics_tum_plots_and_a_readable_result_bag(bag, checkp
         str(tmp_path / "m.json"),
         "--threads",
         "1",
+        "--backend",
+        "torch",
     )
     assert done.returncode == 0, done.stderr
     assert "ATE (cm)" in done.stdout  # the table in SimCol's native unit
@@ -123,7 +125,7 @@ def test_two_workers_write_the_same_trajectory(bag, checkpoint, tmp_path):
         out = tmp_path / f"w{workers}"
         done = _remote(
             "evaluate", str(bag), "--checkpoint", str(checkpoint), "--out", str(out),
-            "--threads", "1", "--workers", workers, "--no-bag",
+            "--threads", "1", "--workers", workers, "--no-bag", "--backend", "torch",
         )  # fmt: skip
         assert done.returncode == 0, done.stderr
         assert "4 pairs in" in done.stderr and f"{workers} worker(s)" in done.stderr

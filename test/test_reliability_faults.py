@@ -239,7 +239,17 @@ def test_remote_evaluate_names_a_damaged_bag_in_one_line(
     bag = make_bag(tmp_path)
     out = tmp_path / "out"
     code = remote_main(
-        ["evaluate", str(bag), "--checkpoint", str(good_checkpoint), "--out", str(out), "--no-bag"]
+        [
+            "evaluate",
+            str(bag),
+            "--checkpoint",
+            str(good_checkpoint),
+            "--out",
+            str(out),
+            "--no-bag",
+            "--backend",
+            "torch",
+        ]
     )
     err = capsys.readouterr().err
     assert code == 2, err
@@ -358,6 +368,8 @@ def test_remote_evaluate_skips_an_undecodable_frame_as_the_node_does(
             "--no-bag",
             "--frame-stride",
             "2",
+            "--backend",
+            "torch",
         ]
     )
     err = capsys.readouterr().err

@@ -68,10 +68,10 @@ def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def start_node(checkpoint: Path, *params: str) -> object:
-    """tracker_node on `image:=TOPIC` with one torch thread, one pair at a time unless
-    ``pair_workers`` is given, and extra ``name:=value`` params."""
+    """tracker_node on `image:=TOPIC` with one torch thread on torch (no int8 build), one pair
+    at a time unless ``pair_workers`` is given, and extra ``name:=value`` params."""
     args = ["--ros-args", "-r", f"image:={TOPIC}", "-p", f"checkpoint:={checkpoint}"]
-    args += ["-p", "torch_threads:=1"]
+    args += ["-p", "torch_threads:=1", "-p", "backend:=torch"]
     if not any(param.startswith("pair_workers:=") for param in params):
         args += ["-p", "pair_workers:=1"]
     for param in params:

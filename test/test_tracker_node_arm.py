@@ -94,7 +94,7 @@ def start_node() -> Iterator:
 
     def start_one(checkpoint: Path, *params: str):
         args = ["--ros-args", "-r", f"image:={TOPIC}", "-p", f"checkpoint:={checkpoint}"]
-        for param in ("torch_threads:=1", "qos:=reliable", *params):
+        for param in ("torch_threads:=1", "backend:=torch", "qos:=reliable", *params):
             args += ["-p", param]
         processes.append(start("tracker_node", *args))
         return processes[-1]

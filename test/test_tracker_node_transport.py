@@ -45,7 +45,8 @@ def test_frames_lost_in_transport_are_counted(tmp_path: Path, monkeypatch) -> No
     checkpoint = tiny_checkpoint(tmp_path / "tiny.pt")
     node = start(
         "tracker_node", "--ros-args", "-r", f"image:={TOPIC}", "-p", f"checkpoint:={checkpoint}",
-        "-p", "torch_threads:=1", "-p", "qos:=best_effort", "-p", "diagnostics_period:=0.5",
+        "-p", "torch_threads:=1", "-p", "backend:=torch", "-p", "qos:=best_effort",
+        "-p", "diagnostics_period:=0.5",
         "-p", f"rate_warning_ratio:={RATIO}",
     )  # fmt: skip
     try:

@@ -87,8 +87,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--backend",
         choices=("auto", "torch", "onnxruntime"),
-        help="inference engine (default torch; auto: torch on a GPU or an AMX CPU, else ONNX "
-        "Runtime int8 when it passes its accuracy check)",
+        default="auto",
+        help="inference engine (default auto: torch on a GPU or an AMX CPU, else ONNX Runtime "
+        "int8 when it passes its accuracy check, built once and then read from the build "
+        "cache; torch: the PyTorch network as trained)",
     )
     p.add_argument("--no-bag", action="store_true", help="skip the result bag")
     add_tf_label_arguments(p)

@@ -46,17 +46,34 @@ def tiny_checkpoint(path: Path) -> Path:
     )
 
 
+HARNESS_PARAMETERS = {
+    "backend": "torch",
+    "torch_threads": "1",
+    "pair_workers": "2",
+    "qos": "reliable",
+    "qos_depth": str(DEPTH // 2),
+}
+"""What `start_tracker_node` sets unless its ``params`` name the parameter: torch (no ONNX
+Runtime int8 build, which the node's ``backend`` default ``auto`` makes, in every test), one
+torch thread, two pairs in flight whatever the machine's load, reliable images, deep history."""
+
+
 def start_tracker_node(checkpoint: Path, *params: str) -> subprocess.Popen[str]:
-    """tracker_node on ``image:=TOPIC`` with one torch thread, reliable images, deep history,
-    and two pairs in flight (``pair_workers:=2``, whatever the machine's load) unless
-    ``params`` set ``pair_workers``."""
+    """tracker_node on ``image:=TOPIC`` with `tracker_node_args`."""
+    return start("tracker_node", *tracker_node_args(checkpoint, *params))
+
+
+def tracker_node_args(checkpoint: Path, *params: str) -> list[str]:
+    """The node's ROS arguments: ``image:=TOPIC``, ``checkpoint``, ``params`` (``name:=value``),
+    and `HARNESS_PARAMETERS` for every parameter they do not name."""
     args = ["--ros-args", "-r", f"image:={TOPIC}", "-p", f"checkpoint:={checkpoint}"]
-    defaults = ["torch_threads:=1", "qos:=reliable", f"qos_depth:={DEPTH // 2}"]
-    if not any(param.startswith("pair_workers:=") for param in params):
-        defaults.append("pair_workers:=2")
+    given = {param.split(":=", 1)[0] for param in params}
+    defaults = [
+        f"{name}:={value}" for name, value in HARNESS_PARAMETERS.items() if name not in given
+    ]
     for param in (*defaults, *params):
         args += ["-p", param]
-    return start("tracker_node", *args)
+    return args
 
 
 class NodeLink:
