@@ -6,8 +6,13 @@
 2. Start `tracker_node` (shipped checkpoint), `pose_recorder` (recording the node's outputs) and
    `bag_player` (publishing the bag's images) as three processes, resolved through the ament
    index the way `ros2 run remote_ros <exe>` resolves them.
+   The bag plays at the camera's own rate (``--rate 1``) and the node runs with its defaults
+   (``--backend`` only when given), as a user runs it live.
 3. Score the recorded poses against the bag's ground truth with the paper's metrics, print the
    table, and write the plots, TUM files and metrics JSON.
+4. Print what real time looked like (`remote_ros.demo_timing`): keyframes asked for and
+   dropped, and the latency from each image to its pose as this process received them (median,
+   p90); also in ``timing.json``.
 
 Everything lands in ``--out`` (default ``runs/demo``); the last lines printed say where.
 """
@@ -22,10 +27,14 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
+from remote_ros.demo_timing import StreamTiming, StreamWatch, summarise
+
+IMAGE_TOPIC = "/camera/image_raw"
 POSE_TOPIC = "/remote_tracker/pose"
 RECORDED_TOPICS = [
     f"{POSE_TOPIC}=geometry_msgs/msg/PoseStamped",
@@ -127,8 +136,9 @@ def read_recorded_poses(bag: Path) -> tuple[np.ndarray, np.ndarray, dict[str, st
     return np.array(stamps, dtype=np.int64), np.stack(poses), diagnostics
 
 
-def run_pipeline(bag: Path, out: Path, checkpoint: str, rate: float) -> Path:
-    """Node, recorder and player as separate processes; returns the recorded bag."""
+def run_pipeline(bag: Path, out: Path, checkpoint: str, rate: float, backend: str = "") -> Path:
+    """Node, recorder and player as separate processes; returns the recorded bag. The player
+    waits for two image subscribers: the node and this process's `StreamWatch`."""
     from msg_bridge.bag import read_sequence
     from remote_core.geometry import pose_to_vec
 
@@ -145,6 +155,8 @@ def run_pipeline(bag: Path, out: Path, checkpoint: str, rate: float) -> Path:
     node_args = ["--ros-args", "-r", "image:=/camera/image_raw",
                  "-p", f"initial_pose:=[{x}, {y}, {z}, {qx}, {qy}, {qz}, {qw}]"]  # fmt: skip
     node_args += ["-p", f"checkpoint:={checkpoint}"]
+    if backend:
+        node_args += ["-p", f"backend:={backend}"]
     node = start("tracker_node", *node_args, log=logs / "tracker_node.log")
     recorder = start(
         "pose_recorder", "-o", str(recorded), "--topics", *RECORDED_TOPICS,
@@ -154,8 +166,8 @@ def run_pipeline(bag: Path, out: Path, checkpoint: str, rate: float) -> Path:
         step(f"tracker_node, pose_recorder started; bag_player plays {bag} at rate {rate}")
         player = start(
             "bag_player", str(bag), "--topics", "/camera/image_raw", "/camera/camera_info",
-            "--rate", str(rate), "--wait-for-subscribers", "1", "--wait-topics",
-            "/camera/image_raw", "--wait-timeout", "120", "--delay", "1.0",
+            "--rate", str(rate), "--wait-for-subscribers", "2", "--wait-topics",
+            IMAGE_TOPIC, "--wait-timeout", "300", "--delay", "1.0",
             log=logs / "bag_player.log",
         )  # fmt: skip
         if player.wait(600) != 0:
@@ -168,8 +180,9 @@ def run_pipeline(bag: Path, out: Path, checkpoint: str, rate: float) -> Path:
     return recorded
 
 
-def score(bag: Path, recorded: Path, out: Path) -> str:
-    """Metrics of the recorded poses against the bag's ground truth; plots; returns the table."""
+def score(bag: Path, recorded: Path, out: Path) -> tuple[str, dict[str, str]]:
+    """Metrics of the recorded poses against the bag's ground truth; plots; returns the table
+    and the node's last diagnostics values."""
     from msg_bridge.bag import read_sequence
     from remote_core.metrics import (
         compute_errors,
@@ -201,7 +214,15 @@ def score(bag: Path, recorded: Path, out: Path) -> str:
     (out / "diagnostics.json").write_text(json.dumps(diagnostics, indent=2) + "\n")
     step(f"node diagnostics: {', '.join(f'{k}={v}' for k, v in diagnostics.items())}")
     step("plots: " + ", ".join(str(p) for p in plots))
-    return table
+    return table, diagnostics
+
+
+def report_timing(watch: StreamWatch, frame_stride: int, out: Path) -> StreamTiming:
+    """The real-time figures of the run (printed, and kept in ``out/timing.json``)."""
+    timing = summarise(watch.image_times, watch.pose_times, frame_stride)
+    figures = asdict(timing) | {"dropped": timing.dropped, "frame_stride": frame_stride}
+    (out / "timing.json").write_text(json.dumps(figures, indent=2) + "\n")
+    return timing
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -218,9 +239,18 @@ def main(argv: list[str] | None = None) -> int:
         help="simulated scene (default nasal)",
     )
     parser.add_argument(
-        "--rate", type=float, default=0.25, help="bag playback rate factor (default 0.25)"
+        "--rate",
+        type=float,
+        default=1.0,
+        help="bag playback rate factor (default 1: the camera's own rate)",
     )
     parser.add_argument("--checkpoint", default="", help="checkpoint (default: the shipped one)")
+    parser.add_argument(
+        "--backend",
+        choices=("auto", "torch", "onnxruntime"),
+        default="",
+        help="the node's backend parameter (default: the node's own default)",
+    )
     args = parser.parse_args(argv)
     os.environ.setdefault("ROS_DOMAIN_ID", str(random.SystemRandom().randrange(1, 230)))
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -235,12 +265,22 @@ def main(argv: list[str] | None = None) -> int:
             "converting to a bag"
         )
         bag = prepare_bag(out, args.frames, args.seed, tuple(args.size), args.scene)
-        recorded = run_pipeline(bag, out, checkpoint, args.rate)
-        table = score(bag, recorded, out)
+        watch = StreamWatch(IMAGE_TOPIC, POSE_TOPIC)
+        try:
+            watch.start()
+        except RuntimeError as exc:
+            raise DemoError(str(exc)) from exc
+        try:
+            recorded = run_pipeline(bag, out, checkpoint, args.rate, args.backend)
+        finally:
+            watch.stop()
+        table, diagnostics = score(bag, recorded, out)
+        timing = report_timing(watch, int(diagnostics.get("frame_stride") or 1), out)
     except (DemoError, BagError) as exc:
         print(f"demo failed: {exc}", file=sys.stderr)
         return 1
     print(table)
+    print(f"real time at rate {args.rate:g}: {timing.describe()}")
     step(f"done: metrics {out / 'metrics.json'}, table {out / 'table.txt'}, "
          f"recorded bag {recorded}, trajectories {out / 'estimate.tum'}")  # fmt: skip
     return 0

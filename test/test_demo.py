@@ -27,7 +27,7 @@ def test_the_demo_tracks_a_short_sequence_over_dds_and_scores_it(tmp_path: Path)
     out = tmp_path / "demo"
     done = subprocess.run(
         [sys.executable, "-m", "remote_ros.demo", "--out", str(out), "--frames", str(FRAMES),
-         "--size", "64", "64", "--rate", "0.5"],
+         "--size", "64", "64", "--rate", "0.5", "--backend", "torch"],
         capture_output=True, text=True, timeout=180,
     )  # fmt: skip
     assert done.returncode == 0, done.stdout + done.stderr
@@ -51,3 +51,8 @@ def test_the_demo_tracks_a_short_sequence_over_dds_and_scores_it(tmp_path: Path)
     assert float(diagnostics["pose_fps"]) > 0 and float(diagnostics["latency_ms_mean"]) > 0
     assert (out / "table.txt").read_text().startswith("demo: tracker_node over DDS")
     assert {p.name for p in out.glob("*.png")} >= {"errors.png", "trajectory_3d.png"}
+    timing = json.loads((out / "timing.json").read_text())
+    assert timing["images"] == FRAMES and timing["keyframes"] == keyframes
+    assert timing["poses"] == len(estimate) and timing["frame_stride"] == STRIDE
+    assert 0 < timing["latency_ms_median"] <= timing["latency_ms_p90"]
+    assert "real time at rate 0.5: " in done.stdout and "keyframes dropped" in done.stdout
