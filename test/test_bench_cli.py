@@ -183,7 +183,11 @@ def test_remote_bench_quick_reports_every_figure(tmp_path, capsys) -> None:
     assert result["fraction_of_peak"] == pytest.approx(
         ceiling["gflop_per_pair"] * result["pairs_per_s"] / result["peak_gflops"], rel=1e-2
     )
-    assert result["peak_gflops"] == ceiling["gemm_gflops"][ceiling["peak_precision"]]
+    assert 0 < result["fraction_of_peak"] <= 1 and ceiling["gemm_rounds"] >= 1
+    measured = ceiling["gemm_gflops"][ceiling["peak_precision"]]
+    assert ceiling["measured_peak_gflops"] == measured
+    assert result["peak_gflops"] >= measured
+    assert not ceiling["peak_raised"] or result["fraction_of_peak"] == 1.0
     assert "ate_cost" in result["accuracy_cost"] and pipeline["backend"] == "torch"
     assert pipeline["reuse_features"] and not result["baseline"]["reuse_features"]
     assert pipeline["samples"] == 3 and pipeline["median_ms"] <= pipeline["p90_ms"]

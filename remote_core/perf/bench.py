@@ -50,7 +50,7 @@ from remote_core.models.checkpoint import load_checkpoint
 from remote_core.models.complexity import measure as measure_complexity
 from remote_core.models.remote import PoseNet, at_input_size
 from remote_core.perf.cpu import cpu_info
-from remote_core.perf.gemm import fraction_of_peak, gemm_ceiling, peak_for
+from remote_core.perf.gemm import fraction_of_peak, gemm_ceiling, peak_for, settle_peak
 from remote_core.perf.onnx_backend import OnnxPoseNet, accuracy_cost
 from remote_core.perf.stages import backend_stage_calls, naive_pair, stage_calls
 from remote_core.perf.threads import available_cpus
@@ -396,24 +396,55 @@ def ceiling_report(
 
     ``gflop_per_pair``: 2 x the counted MACs of one pair of ``model`` (with feature reuse when
     ``reuse_features``); ``peak_gflops``: the ceiling at the pipeline's ``precision`` (fp32's
-    where that one is not native); ``fraction_of_peak``: ``gflop_per_pair * pairs_per_s /
-    peak_gflops``; ``baseline_fraction_of_fp32_peak`` likewise for the uncached fp32 baseline.
+    where that one is not native), the best of the probe's rounds, raised to the pipeline's own
+    rate where that is higher (`settle_peak`; ``peak_raised`` says so, ``measured_peak_gflops``
+    keeps the probe's); ``fraction_of_peak``: ``gflop_per_pair * pairs_per_s / peak_gflops``, at
+    most 1; ``baseline_fraction_of_fp32_peak`` likewise for the uncached fp32 baseline.
     """
     complexity = measure_complexity(model)
     macs = complexity.gmacs_per_pair_cached if reuse_features else complexity.gmacs_per_pair
     gflop, baseline_gflop = 2.0 * macs, 2.0 * complexity.gmacs_per_pair
     ceiling = gemm_ceiling(threads, min_time_s=ceiling_s)
-    peak, peak_precision = peak_for(ceiling, precision)
+    return ceiling_figures(
+        ceiling, precision, gflop, pairs_per_s, baseline_gflop, baseline_pairs_per_s
+    )
+
+
+def ceiling_figures(
+    ceiling: dict[str, Any],
+    precision: str,
+    gflop_per_pair: float,
+    pairs_per_s: float,
+    baseline_gflop_per_pair: float,
+    baseline_pairs_per_s: float,
+) -> dict[str, Any]:
+    """`ceiling_report`'s figures from a measured ``ceiling`` (`gemm_ceiling`'s dict) and the
+    pipeline's and baseline's GFLOP per pair and pairs/s: no fraction above 1 (`settle_peak`)."""
+    measured, peak_precision = peak_for(ceiling, precision)
+    achieved = gflop_per_pair * pairs_per_s
+    baseline_achieved = baseline_gflop_per_pair * baseline_pairs_per_s
+    # One fp32 ceiling for both: the baseline runs fp32, and so may the pipeline.
+    fp32_observed = max(baseline_achieved, achieved if peak_precision == "fp32" else 0.0)
+    fp32_peak, fp32_raised = settle_peak(float(ceiling["fp32"]), fp32_observed)
+    if peak_precision == "fp32":
+        peak, raised = fp32_peak, fp32_raised
+    else:
+        peak, raised = settle_peak(measured, achieved)
     return {
         "gemm_gflops": {k: ceiling[k] for k in ("fp32", "bf16", "int8")},
+        "gemm_spread": ceiling.get("spread", {}),
+        "gemm_rounds": ceiling.get("rounds", 1),
         "gemm_threads": ceiling["threads"],
         "gemm_size": ceiling["size"],
-        "gflop_per_pair": round(gflop, 3),
-        "peak_gflops": peak,
+        "gflop_per_pair": round(gflop_per_pair, 3),
+        "measured_peak_gflops": measured,
+        "peak_gflops": round(peak, 1),
+        "peak_raised": raised,
         "peak_precision": peak_precision,
-        "fraction_of_peak": round(fraction_of_peak(gflop, pairs_per_s, peak), 4),
+        "fraction_of_peak": round(fraction_of_peak(gflop_per_pair, pairs_per_s, peak), 4),
+        "fp32_peak_gflops": round(fp32_peak, 1),
         "baseline_fraction_of_fp32_peak": round(
-            fraction_of_peak(baseline_gflop, baseline_pairs_per_s, float(ceiling["fp32"])), 4
+            fraction_of_peak(baseline_gflop_per_pair, baseline_pairs_per_s, fp32_peak), 4
         ),
     }
 

@@ -8,13 +8,21 @@
   with ``torch._int_mm`` (int8 x int8 -> int32).
 
 A rate is ``2 n^3`` operations (a multiply and an add per MAC) per second at the best of the
-timed calls, in GFLOP/s (GOP/s for int8). `fraction_of_peak` relates a pipeline to it: its
-counted arithmetic (``remote_core.models.complexity``: convolutions, linear layers and the
-correlation) times its pairs/s, over the ceiling of the precision its heavy layers run at.
+timed calls, in GFLOP/s (GOP/s for int8). On a shared or throttling CPU one probe can land well
+below the machine's ceiling (one script's five runs gave 58.6 to 118.8 GFLOP/s), so the probe
+runs ``rounds`` times (precisions interleaved) and keeps the best of each precision, with the
+spread of the rounds (`best_of_rounds`).
+
+`fraction_of_peak` relates a pipeline to it: its counted arithmetic
+(``remote_core.models.complexity``: convolutions, linear layers and the correlation) times its
+pairs/s, over the ceiling of the precision its heavy layers run at. A ceiling is an upper bound:
+when a pipeline is measured doing more than it, the estimate was low and `settle_peak` raises it
+to the observed rate, so no fraction above 1 is ever reported.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
@@ -26,6 +34,9 @@ from remote_core.perf.cpu import CpuInfo, cpu_info, read_cpuinfo
 GEMM_SIZE = 1024
 #: /proc/cpuinfo flags that give native int8 dot products.
 INT8_FLAGS = ("avx512_vnni", "avx_vnni", "amx_int8")
+#: Probe rounds by default; the best of each precision is kept.
+CEILING_ROUNDS = 3
+PRECISIONS = ("fp32", "bf16", "int8")
 
 
 def native_int8(info: CpuInfo, flags: set[str] | None = None) -> bool:
@@ -50,17 +61,21 @@ def _rate(a: torch.Tensor, b: torch.Tensor, product: Any, min_time_s: float) -> 
     return 2.0 * n * k * m / best / 1e9
 
 
-def gemm_ceiling(threads: int, size: int = GEMM_SIZE, min_time_s: float = 0.3) -> dict[str, Any]:
-    """Dense GEMM rates on ``threads`` torch threads (module doc).
+def gemm_ceiling(
+    threads: int, size: int = GEMM_SIZE, min_time_s: float = 0.3, rounds: int = CEILING_ROUNDS
+) -> dict[str, Any]:
+    """Dense GEMM rates on ``threads`` torch threads, the best of ``rounds`` probes (module doc).
 
-    Returns ``{"threads", "size", "fp32", "bf16", "int8"}``: rates in GFLOP/s (GOP/s for int8)
-    rounded to 0.1, None for a precision the CPU lacks natively (or, for int8, that this torch
-    build cannot multiply). ``min_time_s`` is how long each
-    precision is timed (at least 3 calls). torch's thread count is restored afterwards.
+    Returns ``{"threads", "size", "rounds", "fp32", "bf16", "int8", "spread"}``: the best rate
+    of each precision in GFLOP/s (GOP/s for int8) rounded to 0.1, None for a precision the CPU
+    lacks natively (or, for int8, that this torch build cannot multiply); ``spread`` maps each
+    measured precision to ``[lowest, best]`` of the rounds. ``min_time_s`` is how long each
+    precision is timed per round (at least 3 calls). torch's thread count is restored afterwards.
     """
-    if threads < 1 or size < 16:
+    if threads < 1 or size < 16 or rounds < 1:
         raise ValueError(
-            f"gemm_ceiling: threads must be >= 1 and size >= 16, got {threads}, {size}"
+            f"gemm_ceiling: threads must be >= 1, size >= 16 and rounds >= 1, got {threads}, "
+            f"{size}, {rounds}"
         )
     info = cpu_info()
     _model, flags = read_cpuinfo()
@@ -70,23 +85,62 @@ def gemm_ceiling(threads: int, size: int = GEMM_SIZE, min_time_s: float = 0.3) -
     try:
         a = torch.rand(size, size, generator=generator)
         b = torch.rand(size, size, generator=generator)
+        operands: dict[str, tuple[torch.Tensor, torch.Tensor, Any]] = {"fp32": (a, b, torch.mm)}
+        if info.fast_bf16:
+            operands["bf16"] = (a.bfloat16(), b.bfloat16(), torch.mm)
+        if native_int8(info, flags):
+            qa = torch.randint(-128, 128, (size, size), dtype=torch.int8, generator=generator)
+            qb = torch.randint(-128, 128, (size, size), dtype=torch.int8, generator=generator)
+            operands["int8"] = (qa, qb, torch._int_mm)
+        measured: list[dict[str, float | None]] = []
         with torch.inference_mode():
-            rates: dict[str, Any] = {"fp32": _rate(a, b, torch.mm, min_time_s)}
-            rates["bf16"] = (
-                _rate(a.bfloat16(), b.bfloat16(), torch.mm, min_time_s) if info.fast_bf16 else None
-            )
-            rates["int8"] = None
-            if native_int8(info, flags):
-                qa = torch.randint(-128, 128, (size, size), dtype=torch.int8, generator=generator)
-                qb = torch.randint(-128, 128, (size, size), dtype=torch.int8, generator=generator)
-                try:
-                    rates["int8"] = _rate(qa, qb, torch._int_mm, min_time_s)
-                except RuntimeError:  # a torch build without a CPU int8 GEMM: not measurable
-                    rates["int8"] = None
+            for _ in range(rounds):
+                rates: dict[str, float | None] = dict.fromkeys(PRECISIONS)
+                for precision, (x, y, product) in list(operands.items()):
+                    try:
+                        rates[precision] = _rate(x, y, product, min_time_s)
+                    except RuntimeError:  # a torch build without a CPU int8 GEMM: not measurable
+                        del operands[precision]
+                measured.append(rates)
     finally:
         torch.set_num_threads(saved)
-    rounded = {k: None if v is None else round(v, 1) for k, v in rates.items()}
-    return {"threads": threads, "size": size} | rounded
+    best, spread = best_of_rounds(measured)
+    return {"threads": threads, "size": size, "rounds": rounds} | best | {"spread": spread}
+
+
+def best_of_rounds(
+    measured: list[dict[str, float | None]],
+) -> tuple[dict[str, float | None], dict[str, list[float]]]:
+    """The best rate of each precision over the probe's rounds (None where no round measured
+    it) and each measured precision's ``[lowest, best]``, rounded to 0.1. ValueError for no
+    rounds or a rate that is not a positive number."""
+    if not measured:
+        raise ValueError("best_of_rounds: no probe rounds")
+    best: dict[str, float | None] = {}
+    spread: dict[str, list[float]] = {}
+    for precision in PRECISIONS:
+        values = [float(r[precision]) for r in measured if r.get(precision) is not None]
+        if any(not (math.isfinite(v) and v > 0) for v in values):
+            raise ValueError(f"best_of_rounds: {precision} rates must be > 0, got {values}")
+        best[precision] = round(max(values), 1) if values else None
+        if values:
+            spread[precision] = [round(min(values), 1), round(max(values), 1)]
+    return best, spread
+
+
+def settle_peak(measured_peak: float, achieved: float) -> tuple[float, bool]:
+    """``(peak, raised)``: the ceiling a pipeline's ``achieved`` rate (G/s) is divided by. The
+    ``measured_peak`` (the probe's best) where it is at least ``achieved``; else the probe came
+    out low (a busy core, a clock not yet up) and the ceiling is raised to ``achieved``
+    (``raised`` True), so the fraction is never above 1."""
+    if not measured_peak > 0 or not achieved >= 0:
+        raise ValueError(
+            f"settle_peak: needs measured_peak > 0 and achieved >= 0, got {measured_peak}, "
+            f"{achieved}"
+        )
+    if achieved > measured_peak:
+        return achieved, True
+    return measured_peak, False
 
 
 def peak_for(ceiling: dict[str, Any], precision: str) -> tuple[float, str]:

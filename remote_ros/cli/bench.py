@@ -192,12 +192,24 @@ def _ceiling_line(result: dict[str, Any]) -> str:
     ceiling = result["ceiling"]
     if result["peak_gflops"] is None:
         return f"ceiling: {ceiling['note']}"
-    rates = ", ".join(f"{k} {v:.1f}" for k, v in ceiling["gemm_gflops"].items() if v is not None)
+    spread = ceiling.get("gemm_spread", {})
+    rates = ", ".join(
+        f"{k} {v:.1f}" + (f" ({spread[k][0]:.1f}-{spread[k][1]:.1f})" if k in spread else "")
+        for k, v in ceiling["gemm_gflops"].items()
+        if v is not None
+    )
+    raised = (
+        f", raised from the probe's {ceiling['measured_peak_gflops']:.1f} to the pipeline's own "
+        "rate (the probe came out low)"
+        if ceiling.get("peak_raised")
+        else ""
+    )
     return (
-        f"ceiling: dense GEMM {ceiling['gemm_size']}^2 on {ceiling['gemm_threads']} threads: "
-        f"{rates} GFLOP/s; the pipeline does {ceiling['gflop_per_pair']:.1f} GFLOP per pair, "
+        f"ceiling: dense GEMM {ceiling['gemm_size']}^2 on {ceiling['gemm_threads']} threads, "
+        f"best of {ceiling.get('gemm_rounds', 1)} rounds (spread low-best): {rates} GFLOP/s; "
+        f"the pipeline does {ceiling['gflop_per_pair']:.1f} GFLOP per pair, "
         f"{100 * result['fraction_of_peak']:.1f}% of the {ceiling['peak_precision']} peak "
-        f"{result['peak_gflops']:.1f} (baseline: "
+        f"{result['peak_gflops']:.1f}{raised} (baseline: "
         f"{100 * ceiling['baseline_fraction_of_fp32_peak']:.1f}% of fp32)"
     )
 
