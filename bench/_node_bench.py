@@ -11,6 +11,7 @@ import os
 import random
 import signal
 import subprocess
+import sys
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -50,17 +51,40 @@ class NodeRun:
 
 
 @contextmanager
-def running_node(checkpoint: Path, params: list[str]) -> Iterator[NodeRun]:
-    """Start tracker_node with ``params``, yield once it is up; SIGINT it at the end."""
-    from remote_ros.testing.node_harness import NodeLink, start_tracker_node
+def running_node(
+    checkpoint: Path,
+    params: list[str],
+    ready_timeout_s: float | None = None,
+    profile_out: Path | None = None,
+) -> Iterator[NodeRun]:
+    """Start tracker_node with ``params``, yield once it is up (within ``ready_timeout_s``,
+    default the harness's START_TIMEOUT_S); SIGINT it at the end. With ``profile_out`` the
+    node runs under bench/live_node_profile.py (SIGUSR1 / SIGUSR2 to the process start and end
+    its profile window, written to ``profile_out``)."""
+    from remote_ros.testing.node_harness import NodeLink, start_tracker_node, tracker_node_args
     from remote_ros.testing.ros_util import ros_node, stop
 
-    proc = start_tracker_node(checkpoint, *params)
+    if profile_out is None:
+        proc = start_tracker_node(checkpoint, *params)
+    else:
+        wrapper = Path(__file__).with_name("live_node_profile.py")
+        command = [sys.executable, str(wrapper), "--out", str(profile_out), "--"]
+        proc = subprocess.Popen(
+            [*command, *tracker_node_args(checkpoint, *params)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
     run = NodeRun(proc, None)
     try:
         with ros_node("node_bench") as (node, executor):
             run.link = NodeLink(node, executor)
-            if not run.link.wait_ready():
+            ready = (
+                run.link.wait_ready()
+                if ready_timeout_s is None
+                else (run.link.wait_ready(ready_timeout_s))
+            )
+            if not ready:
                 raise RuntimeError(f"tracker_node did not come up: {stop(proc)[1]}")
             yield run
     finally:

@@ -7,7 +7,8 @@
 # each with its pairs-in-flight figure, and ONNX Runtime int8 at the checkpoint's 128 x 128)
 # and OUT/evaluate-w{1,2}/run.json (`remote evaluate` of a 400-frame 475 x 475 simulated bag,
 # one pair at a time and two in flight, ONNX Runtime int8) and OUT/live-*.json (tracker_node on
-# a 30 fps stream at 224 x 224, pair_workers 1 and 2: bench/live_node_rate.py), then prints the
+# a 30 fps stream at 224 x 224, pair_workers 1 and 2, and with the node's defaults at the
+# checkpoint's size: bench/live_node_rate.py), then prints the
 # CPU, per command its pairs/s, speedup, pairs-in-flight rate and load, evaluate's rate against
 # the bench's, and the node's live rates.
 set -euo pipefail
@@ -41,9 +42,14 @@ for workers in 1 2; do
         --workers "$workers" --no-bag --out "$out/evaluate-w$workers" > /dev/null
 done
 
-python bench/live_node_rate.py --json "$out/live-torch.json" > "$out/live-torch.txt"
-python bench/live_node_rate.py --backend onnxruntime --precision int8 \
-    --json "$out/live-ort-int8.json" > "$out/live-ort-int8.txt"
+python bench/live_node_rate.py --size 224 224 --workers 1 2 --backend torch \
+    --json "$out/live-torch.json" > "$out/live-torch.txt"
+python bench/live_node_rate.py --size 224 224 --workers 1 2 --backend onnxruntime \
+    --precision int8 --json "$out/live-ort-int8.json" > "$out/live-ort-int8.txt"
+# The node's defaults at the shipped checkpoint's size (issue 22's acceptance); the first
+# start builds the int8 network into the build cache, so warm it, then measure.
+python bench/live_node_rate.py --seconds 5 > /dev/null
+python bench/live_node_rate.py --json "$out/live-defaults.json" > "$out/live-defaults.txt"
 
 python - "$out" <<'EOF'
 import json
@@ -71,13 +77,14 @@ for workers, rate in ((1, bench["pairs_per_s"]), (2, bench["workers"]["pairs_per
         f"({run['tracking_wall_s']:.1f} s); bench at 128 x 128: {rate:.2f} pairs/s "
         f"(evaluate / bench {run['pairs_per_s'] / rate:.2f})"
     )
-for name in ("torch", "ort-int8"):
+for name in ("torch", "ort-int8", "defaults"):
     live = json.loads((out / f"live-{name}.json").read_text())
     for run in live["runs"]:
         print(
             f"live node {name}, pair_workers {run['pair_workers']}: {run['poses_per_s']:.2f} "
             f"poses/s (asked {run['keyframes_per_s_asked']:.2f}), {run['dropped']} of "
             f"{run['frames_sent']} frames dropped, latency median {run['latency_ms_median']} ms, "
-            f"p90 {run['latency_ms_p90']} ms"
+            f"p90 {run['latency_ms_p90']} ms ({run['latency_pair_times_median']} / "
+            f"{run['latency_pair_times_p90']} pair times)"
         )
 EOF
