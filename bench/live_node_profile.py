@@ -33,7 +33,7 @@ from collections import Counter, defaultdict
 from pathlib import Path
 from types import FrameType
 
-SAMPLE_PERIOD_S = 0.005
+SAMPLE_PERIOD_S = 0.01
 STACK_DEPTH = 4
 TOP_STACKS = 6
 PARTS: tuple[tuple[str, tuple[str, ...]], ...] = (

@@ -18,7 +18,9 @@ It publishes simulated colon frames (256 x 256 rgb8, rendered before the clock s
 DDS at ``--fps`` for ``--seconds`` from this process (the publisher shares the cores with the
 node, as a camera driver on the robot's computer would). Prints the CPU and load, and per run:
 poses received per second against the keyframe rate the stream asks for (fps / k, k the node's
-stride from its diagnostics), the node's dropped frames, and the latency from publishing a
+stride from its diagnostics), the node's dropped frames and keyframes it re-anchored on (taken
+more than stride + tolerance periods after their anchor, so no pose), this process's CPU share
+(the publisher's, in cores), and the latency from publishing a
 keyframe to receiving its pose: median and 90th percentile in ms and in *pair times*, the
 stream's keyframe period k / fps (the time real time allows one pair; the acceptance asks a
 median of at most 1.5).
@@ -136,15 +138,17 @@ def main() -> int:
             if stride < 1:
                 raise RuntimeError(f"the node's diagnostics give no frame_stride: {link.values()}")
             poses_before, dropped_before = len(link.pose_arrivals), link.count("dropped")
+            reanchored_before = link.count("reanchored")
             first = index = WARMUP_FRAMES
             if profile is not None:
                 run.proc.send_signal(signal.SIGUSR1)
-            began = time.monotonic()
+            began, publisher_cpu = time.monotonic(), time.process_time()
             while (elapsed := time.monotonic() - began) < options.seconds:
                 rgb = rendered[index % FRAMES]
                 link.publish(rgb_to_image(rgb, START_NS + index * interval_ns, "cam", types))
                 index += 1
                 link.wait_for(partial(_passed, began + (index - first) / options.fps), 1.0)
+            publisher_cpu = time.process_time() - publisher_cpu
             if profile is not None:
                 run.proc.send_signal(signal.SIGUSR2)
             link.wait_quiet()
@@ -164,6 +168,8 @@ def main() -> int:
                 "poses_per_s": round(len(arrivals) / seconds, 3),
                 "keyframes_per_s_asked": round(options.fps / stride, 3),
                 "dropped": link.count("dropped") - dropped_before,
+                "reanchored": link.count("reanchored") - reanchored_before,
+                "publisher_cpu_share": round(publisher_cpu / elapsed, 3),
                 "latency_ms_median": round(1e3 * median, 1),
                 "latency_ms_p90": round(1e3 * p90, 1),
                 "pair_time_ms": round(1e3 * pair_time_s, 1),
@@ -184,7 +190,9 @@ def main() -> int:
             f"pair_workers {figures['pair_workers']} ({figures['pair_workers_running']} running): "
             f"{figures['poses_per_s']:.2f} poses/s (the stream asks "
             f"{figures['keyframes_per_s_asked']:.2f}), {figures['dropped']} of "
-            f"{figures['frames_sent']} frames dropped, latency median "
+            f"{figures['frames_sent']} frames dropped, {figures['reanchored']} keyframes "
+            f"re-anchored (too late to pair), publisher "
+            f"{100 * figures['publisher_cpu_share']:.0f}% of a core, latency median "
             f"{figures['latency_ms_median']} ms = {figures['latency_pair_times_median']} pair "
             f"times (pair time {figures['pair_time_ms']} ms), p90 {figures['latency_ms_p90']} ms "
             f"= {figures['latency_pair_times_p90']} pair times"
