@@ -52,7 +52,9 @@ def test_the_demo_tracks_a_short_sequence_over_dds_and_scores_it(tmp_path: Path)
     assert (out / "table.txt").read_text().startswith("demo: tracker_node over DDS")
     assert {p.name for p in out.glob("*.png")} >= {"errors.png", "trajectory_3d.png"}
     timing = json.loads((out / "timing.json").read_text())
-    assert timing["images"] == FRAMES and timing["keyframes"] == keyframes
-    assert timing["poses"] == len(estimate) and timing["frame_stride"] == STRIDE
+    # The watch subscribes best effort (it must match any publisher): it may miss an image.
+    assert 0 < timing["images"] <= FRAMES and timing["frame_stride"] == STRIDE
+    assert timing["keyframes"] == math.ceil(timing["images"] / STRIDE)
+    assert 0 < timing["poses"] <= len(estimate)
     assert 0 < timing["latency_ms_median"] <= timing["latency_ms_p90"]
     assert "real time at rate 0.5: " in done.stdout and "keyframes dropped" in done.stdout
