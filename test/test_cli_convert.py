@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -14,7 +15,7 @@ import pytest
 from data_fixtures import random_frames, random_poses, write_nepose, write_simcol
 
 from msg_bridge.bag import COMPRESSED_IMAGE_TOPIC, read_sequence
-from remote_core.data import open_sequence
+from remote_core.data import FrameReadError, open_sequence
 from remote_ros.testing.ros_util import run_executable
 
 
@@ -67,7 +68,7 @@ def test_bad_input_is_one_line_and_leaves_nothing(tmp_path: Path, simcol: Path) 
     (simcol / "SavedRotationQuaternion_S1.txt").write_text(
         "\n".join((simcol / "SavedRotationQuaternion_S1.txt").read_text().splitlines()[:5]) + "\n"
     )
-    result = remote("--format", "simcol", simcol, tmp_path / "out", "--quiet")
+    result = remote("--format", "simcol", simcol, tmp_path / "out", "--quiet", "--strict")
     assert result.returncode == 2 and "FrameBuffer_0002.png: cannot be decoded" in result.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sc"]
 
@@ -129,6 +130,51 @@ def test_nepose_in_the_authors_layout_converts(tmp_path: Path) -> None:
     assert result.returncode == 2 and "Traceback" not in result.stderr
     assert "0012.jpg: frame 12 has no row" in result.stderr.splitlines()[-1]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bag", "n"]
+
+
+def test_nepose_empty_and_corrupt_frames_are_skipped_or_refused(tmp_path: Path) -> None:
+    """As in the published exp2 (a stray 0-byte 0998.jpg): an empty and a corrupt frame are
+    skipped with one warning each naming the file, recorded in the bag's metadata, and the
+    rest converted; with --strict the conversion refuses, naming the file, and leaves nothing."""
+    poses = random_poses(12, seed=3)
+    numbers = [0, 1, 2, 3, 4, 9]
+    root = write_nepose(
+        tmp_path / "n", poses, np.ones(12, bool), random_frames(6, 32, 18, seed=3), numbers
+    )
+    (root / "Frames" / "0009.jpg").write_bytes(b"")
+    (root / "Frames" / "0002.jpg").write_bytes(b"\xff\xd8\xff\xe0 not a jpeg at all")
+    result = remote("--format", "nepose", root, tmp_path / "bag", "--fps", "10", "--quiet")
+    assert result.returncode == 0, result.stderr
+    warnings = [line for line in result.stderr.splitlines() if "skipped" in line]
+    assert len(warnings) == 2, result.stderr
+    assert "0002.jpg: cannot be decoded" in warnings[0]
+    assert "0009.jpg: is empty (0 bytes)" in warnings[1]
+    assert "2 unreadable frames skipped" in result.stdout
+    bag = read_sequence(tmp_path / "bag")
+    assert len(bag) == 4
+    np.testing.assert_array_equal(bag.stamps_ns, [n * 100_000_000 for n in (0, 1, 3, 4)])
+    np.testing.assert_allclose(bag.poses[2], poses[3], atol=1e-9)
+    assert bag.custom_data["remote.skipped_frames"] == "2"
+    assert bag.custom_data["remote.frames"] == "4"
+    skips = json.loads(bag.custom_data["remote.skipped_frame_list"])
+    assert [(s["index"], s["stamp_ns"]) for s in skips] == [(2, 200_000_000), (5, 900_000_000)]
+    assert "0009.jpg" in skips[1]["reason"]
+
+    result = remote("--format", "nepose", root, tmp_path / "strict", "--strict", "--quiet")
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert "0002.jpg: cannot be decoded" in result.stderr.splitlines()[-1]
+    assert "--strict" in result.stderr.splitlines()[-1]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bag", "n"]
+
+
+def test_an_empty_first_frame_does_not_stop_the_reader(tmp_path: Path) -> None:
+    """The reader sizes the sequence from the first frame that decodes; frame(0) still fails."""
+    root = write_nepose(tmp_path / "n", random_poses(3), np.ones(3, bool), random_frames(3, 32, 18))
+    (root / "Frames" / "0000.jpg").write_bytes(b"")
+    seq = open_sequence(root, "nepose")
+    assert seq.frame(1).shape == (18, 18, 3)
+    with pytest.raises(FrameReadError, match=r"0000\.jpg: is empty"):
+        seq.frame(0)
 
 
 def test_sigterm_mid_conversion_leaves_nothing(tmp_path: Path, simcol: Path) -> None:

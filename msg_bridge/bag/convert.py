@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import json
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from tqdm import tqdm
 
+from msg_bridge.bag.errors import BagError
 from msg_bridge.bag.sequence_like import SequenceLike
 from msg_bridge.bag.topics import CAMERA_FRAME, CUSTOM_DATA_PREFIX, WORLD_FRAME
 from msg_bridge.bag.writer import BagWriter
@@ -24,6 +27,8 @@ class BagSummary:
     poses: int
     size_bytes: int
     seconds: float
+    skipped: tuple[tuple[int, str], ...] = field(default=())
+    """(frame index in the source, the reason) for each frame left out as unreadable."""
 
     @property
     def frames_per_second(self) -> float:
@@ -61,12 +66,20 @@ def write_sequence(
     zstd: bool = False,
     force: bool = False,
     progress: bool = True,
+    skip_errors: tuple[type[Exception], ...] = (),
+    on_skip: Callable[[int, Exception], None] | None = None,
 ) -> BagSummary:
     """Convert every frame of ``seq`` into the bag ``out`` (atomically; see BagWriter).
 
     ``seq`` is a SequenceLike (``source_format``, ``source_path`` and ``conversion``, if it has
     them, go into the bag's custom data, keys prefixed "remote."). One PoseStamped per valid
     pose, stamped like its image. A tqdm bar (frames/s) on stderr unless ``progress`` is False.
+
+    A frame whose ``seq.frame(i)`` raises one of ``skip_errors`` (an empty or undecodable file)
+    is left out with its pose; ``on_skip(i, error)`` is called for it, and the bag's custom data
+    records the skips: ``remote.skipped_frames`` (their count) and ``remote.skipped_frame_list``
+    (JSON: ``[{"index": i, "stamp_ns": t, "reason": "..."}]``). Any other error, or every frame
+    skipped, aborts the bag (nothing is left at ``out``).
     """
     out = Path(out)
     started = time.perf_counter()
@@ -84,12 +97,31 @@ def write_sequence(
     ):
         for key, value in _custom_data(seq, compressed, image_format).items():
             bag.set_custom_data(CUSTOM_DATA_PREFIX + key, value)
+        skipped: list[tuple[int, str]] = []
         for index in range(len(seq)):
             stamp = int(seq.stamps_ns[index])
-            bag.write_frame(stamp, seq.frame(index), seq.K)
+            try:
+                rgb = seq.frame(index)
+            except skip_errors as exc:
+                skipped.append((index, str(exc)))
+                if on_skip is not None:
+                    on_skip(index, exc)
+                bar.update(1)
+                continue
+            bag.write_frame(stamp, rgb, seq.K)
             if seq.valid[index]:
                 bag.write_pose(stamp, seq.poses[index])
             bar.update(1)
+        if writer.frames_written == 0:
+            raise BagError(f"{out}: every one of the {len(seq)} frames of {seq.name} is unreadable")
+        skip_list = [
+            {"index": i, "stamp_ns": int(seq.stamps_ns[i]), "reason": reason}
+            for i, reason in skipped
+        ]
+        bag.set_custom_data(CUSTOM_DATA_PREFIX + "frames", str(writer.frames_written))
+        bag.set_custom_data(CUSTOM_DATA_PREFIX + "valid_poses", str(writer.poses_written))
+        bag.set_custom_data(CUSTOM_DATA_PREFIX + "skipped_frames", str(len(skipped)))
+        bag.set_custom_data(CUSTOM_DATA_PREFIX + "skipped_frame_list", json.dumps(skip_list))
     size = sum(f.stat().st_size for f in out.iterdir() if f.is_file())
     return BagSummary(
         path=out,
@@ -97,4 +129,5 @@ def write_sequence(
         poses=writer.poses_written,
         size_bytes=size,
         seconds=time.perf_counter() - started,
+        skipped=tuple(skipped),
     )

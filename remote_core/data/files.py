@@ -50,9 +50,26 @@ def read_rgb(path: Path) -> np.ndarray:
     """Decode an image file to a C-contiguous HxWx3 uint8 RGB array (FrameReadError if not)."""
     rgb = cv2.imread(str(path), cv2.IMREAD_COLOR_RGB)
     if rgb is None:
-        state = "does not exist" if not path.exists() else "cannot be decoded as an image"
+        if not path.exists():
+            state = "does not exist"
+        elif path.stat().st_size == 0:
+            state = "is empty (0 bytes)"
+        else:
+            state = "cannot be decoded as an image"
         raise FrameReadError(f"{path}: {state}")
     return rgb
+
+
+def first_readable_frame(paths: list[Path]) -> np.ndarray:
+    """The first of ``paths`` that decodes (see ``read_rgb``), so that an empty or corrupt frame
+    at the start does not stop a reader sizing its sequence; FrameReadError naming the first
+    file if none decodes."""
+    for path in paths:
+        try:
+            return read_rgb(path)
+        except FrameReadError:
+            continue
+    raise FrameReadError(f"{paths[0]}: none of the {len(paths)} frames from it on decodes")
 
 
 def stamps_from_fps(count: int, fps: float, where: str) -> np.ndarray:

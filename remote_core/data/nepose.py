@@ -46,6 +46,7 @@ from remote_core.data.errors import (
 )
 from remote_core.data.files import (
     check_K_option,
+    first_readable_frame,
     numbered_files,
     read_rgb,
     require_dir,
@@ -162,7 +163,7 @@ class NePoseSequence(Sequence):
             )
         valid, rows = row_valid[numbers], rows[numbers]
         self._frame_paths = [p for _, p in frames]
-        first = read_rgb(self._frame_paths[0])
+        first = first_readable_frame(self._frame_paths)
         self._full_size = (first.shape[1], first.shape[0])
         self._crop = _resolve_crop(crop, *self._full_size, str(seq))
         intrinsics = check_K_option(K, str(seq))

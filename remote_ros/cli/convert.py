@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 from remote_core.data import (
     FORMATS,
     DatasetError,
+    FrameReadError,
     ReaderOption,
     collect_options,
     open_sequence,
@@ -52,7 +53,9 @@ def _description() -> str:
         "(metadata version 9, MCAP) with /camera/image_raw (or .../compressed), "
         "/camera/camera_info and /ground_truth/pose. Written atomically. --format bag-tf "
         "converts a recorded bag of images, /tf and /tf_static, its ground truth from the "
-        "robot's TF (--tf-world, --tf-tool, --camera-to-tool)."
+        "robot's TF (--tf-world, --tf-tool, --camera-to-tool). An empty or undecodable frame "
+        "is skipped with a warning and recorded in the bag's metadata (remote.skipped_frames, "
+        "remote.skipped_frame_list); --strict refuses instead."
     )
 
 
@@ -83,6 +86,12 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--zstd", action="store_true", help="zstd-compress the MCAP chunks")
     parser.add_argument("--force", action="store_true", help="replace an existing bag at OUT")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse a source with an empty or undecodable frame (default: skip such a frame "
+        "with a warning naming it, and record the skips in the bag's metadata)",
+    )
     add_reader_flags(parser)
     add_tf_label_arguments(parser)
     parser.set_defaults(func=run)
@@ -179,15 +188,24 @@ def run(args: argparse.Namespace) -> int:
             zstd=args.zstd,
             force=args.force,
             progress=not args.quiet,
+            skip_errors=() if args.strict else (FrameReadError,),
+            on_skip=_warn_skipped,
         )
     except (DatasetError, BagError, ValueError, OSError) as exc:
-        raise UserError(str(exc)) from exc
+        strict = args.strict and isinstance(exc, FrameReadError)
+        suffix = " (--strict: nothing written; without it the frame is skipped)" if strict else ""
+        raise UserError(f"{exc}{suffix}") from exc
     finally:
         signal.signal(signal.SIGTERM, previous)
     print(
         f"wrote {summary.path}: {summary.frames} frames, {summary.poses} poses, "
         f"{summary.size_bytes / 1e6:.1f} MB in {summary.seconds:.1f} s "
-        f"({summary.frames_per_second:.1f} frames/s)",
+        f"({summary.frames_per_second:.1f} frames/s)"
+        + (f", {len(summary.skipped)} unreadable frames skipped" if summary.skipped else ""),
         file=sys.stdout,
     )
     return 0
+
+
+def _warn_skipped(index: int, error: Exception) -> None:
+    print(f"remote convert: warning: {error}; frame {index} skipped", file=sys.stderr)
