@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from remote_core.models.checkpoint import load_checkpoint
+from remote_core.train.loop import training_provenance
 from remote_ros.cli import build_parser
 
 TINY = [
@@ -88,6 +89,8 @@ def test_train_flow_pretrain_writes_weights_train_accepts(tmp_path, remote):
         "pretrain",
         "--data",
         "sim:43:9:colon:64x64",
+        "--val",
+        "sim:44:9:colon:64x64",
         "--input-size",
         "32",
         "32",
@@ -119,6 +122,14 @@ def test_train_flow_pretrain_writes_weights_train_accepts(tmp_path, remote):
     )
     assert done.returncode == 0, done.stderr
     assert "loaded 104" in done.stderr and "random initialisation" not in done.stderr
+    _model, metadata = load_checkpoint(tmp_path / "r" / "last.pt")
+    flow = metadata["flow_provenance"]
+    assert flow["path"] == str(flow_out / "flow_best.pt") and len(flow["sha256"]) == 64
+    assert (flow["mode"], flow["data_seeds"], flow["val_seeds"]) == ("pretrain", [43], [44])
+    assert flow["epoch"] == 1 and flow["val_epe_px"] > 0
+    flow_metadata = torch.load(flow_out / "flow_best.pt", weights_only=True)["metadata"]
+    assert flow["val_epe_px"] == flow_metadata["history"][-1]["val_epe_px"]
+    assert training_provenance(metadata)["flow_provenance"] == flow
 
 
 def _flow_state(model: torch.nn.Module) -> dict[str, torch.Tensor]:

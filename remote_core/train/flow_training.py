@@ -40,8 +40,8 @@ from remote_core.losses import MultiScaleFlowLoss
 from remote_core.models.fastflownet import FastFlowNet
 from remote_core.train.flow_cache import FlowCache
 from remote_core.train.pairs import valid_pairs
+from remote_core.train.provenance import FLOW_FORMAT
 
-FLOW_FORMAT = "remote_ros.fastflownet/1"
 FLOW_LOG_COLUMNS = ("epoch", "lr", "train_loss", "val_epe_px", "epoch_s")
 
 
@@ -169,6 +169,34 @@ def _uint8(image: NDArray[np.float32]) -> NDArray[np.uint8]:
     return np.ascontiguousarray((image.transpose(1, 2, 0) * 255.0).round().astype(np.uint8))
 
 
+def held_out_split(dataset: _FlowPairs, fraction: float) -> tuple[list[int], list[int]]:
+    """(training indices, held-out indices) of ``dataset``'s pairs, split in time per sequence:
+    a sequence's last ``fraction`` of frames (at least one pair's span) is held out; a pair is
+    training when both frames precede that tail, held out when both lie in it, and dropped when
+    it straddles the boundary, so no frame is seen in both. ValueError when either side is
+    empty (the message gives the counts)."""
+    if not 0.0 < fraction < 1.0:
+        raise ValueError(f"held-out fraction must be in (0, 1), got {fraction}")
+    starts = [
+        min(len(seq) - 1 - dataset.frame_stride, int(np.floor(len(seq) * (1.0 - fraction))))
+        for seq in dataset.sequences
+    ]
+    train, held_out = [], []
+    for index, (s, a, b) in enumerate(dataset.pairs):
+        if b < starts[s]:
+            train.append(index)
+        elif a >= starts[s]:
+            held_out.append(index)
+    if not train or not held_out:
+        frames = ", ".join(str(len(seq)) for seq in dataset.sequences)
+        raise ValueError(
+            f"splitting the last {fraction:.0%} of each sequence ({frames} frames) off at frame "
+            f"stride {dataset.frame_stride} leaves {len(train)} training and {len(held_out)} "
+            "held-out pairs; both need at least one (give more frames or another fraction)"
+        )
+    return train, held_out
+
+
 @dataclass
 class FlowTrainConfig:
     """Settings of the flow loop (lr per Adam step; decay per epoch; seconds)."""
@@ -196,6 +224,9 @@ class FlowTrainResult:
     wall_time_s: float
     history: list[dict[str, float]] = field(default_factory=list)
     best_epe_px: float | None = None
+    best_epoch: int | None = None
+    """The epoch ``flow_best.pt`` holds (lowest validation EPE, or training loss without
+    validation data)."""
     last_checkpoint: Path | None = None
     best_checkpoint: Path | None = None
 
@@ -281,6 +312,7 @@ def train_flow(
     generator = torch.Generator().manual_seed(config.seed)
     history: list[dict[str, float]] = []
     best: float | None = None
+    best_epoch: int | None = None
     start = time.perf_counter()
     last_path, best_path = out_dir / "flow_last.pt", out_dir / "flow_best.pt"
     for epoch in range(config.epochs):
@@ -341,7 +373,7 @@ def train_flow(
         save_flow_checkpoint(last_path, net, meta)
         score = row.get("val_epe_px", row["train_loss"])
         if best is None or score < best:
-            best = score
+            best, best_epoch = score, epoch + 1
             save_flow_checkpoint(best_path, net, meta)
         _write_log(out_dir, history)
         if config.time_limit_s is not None and wall >= config.time_limit_s:
@@ -351,6 +383,7 @@ def train_flow(
         wall_time_s=time.perf_counter() - start,
         history=history,
         best_epe_px=best if val_dataset is not None else None,
+        best_epoch=best_epoch,
         last_checkpoint=last_path,
         best_checkpoint=best_path,
     )

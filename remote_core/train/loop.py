@@ -159,7 +159,7 @@ def git_provenance(path: Path | None = None) -> dict[str, Any]:
 
 
 PROVENANCE_KEYS = (
-    "data", "val", "init", "flow_weights", "shared_weights", "train_config",
+    "data", "val", "init", "flow_weights", "flow_provenance", "shared_weights", "train_config",
     "epochs_completed", "best", "wall_time_s", "git_rev", "git_dirty", "output_calibration",
     "init_provenance",
 )  # fmt: skip

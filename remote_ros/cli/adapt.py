@@ -9,9 +9,15 @@ checkpoint. No poses are needed: any bag, dataset folder or sim spec with frames
     remote adapt bags/my_video --checkpoint remote_ros/data/remote_sim.pt \
         --out runs/adapt/adapted.pt --time-limit 20
 
+The video is split in time: the last ``--holdout`` fraction (default 20 %) of each sequence is
+held out, its pairs never trained on, and the end-point error against TV-L1 on those held-out
+pairs is measured before training and after every epoch. The epoch with the lowest held-out
+EPE is kept; when no epoch beats the checkpoint as it came, its flow network is kept unchanged.
 The rest of the network is unchanged; the new checkpoint's metadata records the source
-checkpoint, the data, the flow training settings and the validation end-point error against
-TV-L1 before and after (on every 10th pair of the data).
+checkpoint, the data, the split, the flow training settings, the per-epoch held-out EPE, the
+epoch kept, ``flow_weights`` (this file), ``flow_net_frozen`` False (the flow network moved
+after the pose network was trained) and ``flow_provenance`` (mode "adapt", with the record it
+started from under "from").
 """
 
 from __future__ import annotations
@@ -46,6 +52,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--steps-per-epoch", type=int, default=50)
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--lr", type=float, default=5e-5, help="Adam learning rate (5e-5)")
+    p.add_argument(
+        "--holdout",
+        type=float,
+        default=0.2,
+        metavar="FRACTION",
+        help="last fraction of each sequence held out for the EPE that picks the epoch (0.2)",
+    )
     p.add_argument("--time-limit", type=float, metavar="MINUTES")
     p.add_argument("--cache", default="runs/tvl1_cache", help="TV-L1 pseudo-label cache folder")
     p.add_argument("--threads", type=int, metavar="N", help="torch CPU threads")
@@ -70,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
         FlowTrainConfig,
         PseudoLabelFlowPairs,
         end_point_error,
+        held_out_split,
         train_flow,
     )
     from remote_core.train.recipe import flow_networks
@@ -100,6 +114,7 @@ def run(args: argparse.Namespace) -> int:
     teacher = FlowCache(args.cache, estimator, asdict(estimator.params), name="tvl1")
     try:
         pairs = PseudoLabelFlowPairs(sequences, teacher, options.frame_stride, size, options.crop)
+        train_indices, held_out_indices = held_out_split(pairs, args.holdout)
         config = FlowTrainConfig(
             epochs=args.epochs,
             batch_size=args.batch_size,
@@ -111,40 +126,67 @@ def run(args: argparse.Namespace) -> int:
         )
     except ValueError as exc:
         raise UserError(str(exc)) from exc
-    check = Subset(pairs, list(range(0, len(pairs), 10)))
+    held_out = Subset(pairs, held_out_indices)
     print(
-        f"remote adapt: {len(pairs)} pairs from {len(sequences)} sequence(s) at "
+        f"remote adapt: {len(train_indices)} training and {len(held_out_indices)} held-out pairs "
+        f"(last {args.holdout:.0%} of each sequence) from {len(sequences)} sequence(s) at "
         f"{size[0]}x{size[1]} ({options.describe()})",
         file=sys.stderr,
     )
-    before = end_point_error(net, check, args.batch_size)
+    before = end_point_error(net, held_out, args.batch_size)
+    start_state = {key: value.clone() for key, value in net.state_dict().items()}
     with tempfile.TemporaryDirectory(prefix="remote_adapt_") as work:
         result = train_flow(
             net,
-            pairs,
+            Subset(pairs, train_indices),
             config,
             work,
-            val_dataset=None,
+            val_dataset=held_out,
             metadata={"mode": "adapt", "data": list(args.data)},
         )
-        report = load_fastflownet_weights(net, Path(work) / "flow_last.pt")
-    after = end_point_error(net, check, args.batch_size)
+        improved = result.best_epe_px is not None and result.best_epe_px < before
+        best_path = Path(work) / "flow_best.pt"
+        if improved:
+            report = load_fastflownet_weights(net, best_path).summary()
+        else:
+            net.load_state_dict(start_state)
+            report = "no epoch beat the checkpoint's own flow network; kept it unchanged"
+    after = end_point_error(net, held_out, args.batch_size)
+    kept_epoch = result.best_epoch if improved else 0
+    history = [round(float(row["val_epe_px"]), 4) for row in result.history]
     metadata = dict(metadata)
     metadata.pop("resume", None)
     metadata["adapted"] = {
         "from": str(checkpoint),
         "data": list(args.data),
-        "pairs": len(pairs),
+        "holdout_fraction": args.holdout,
+        "train_pairs": len(train_indices),
+        "held_out_pairs": len(held_out_indices),
         "flow_train_config": asdict(config),
         "epochs_completed": result.epochs_completed,
+        "best_epoch": kept_epoch,
+        "held_out_epe_px_by_epoch": history,
         "wall_time_s": round(result.wall_time_s, 1),
-        "epe_vs_tvl1_px_before": round(before, 4),
-        "epe_vs_tvl1_px_after": round(after, 4),
+        "held_out_epe_vs_tvl1_px_before": round(before, 4),
+        "held_out_epe_vs_tvl1_px_after": round(after, 4),
     }
+    previous = metadata.get("flow_provenance") or {"path": metadata.get("flow_weights")}
+    metadata["flow_provenance"] = {
+        "mode": "adapt",
+        "path": str(args.out),
+        "data": list(args.data),
+        "val": f"held out: the last {args.holdout:.0%} of each DATA sequence (TV-L1 labels)",
+        "epoch": kept_epoch,
+        "val_epe_px": round(after, 4),
+        "from": previous,
+    }
+    metadata["flow_weights"] = str(args.out)
+    metadata["flow_net_frozen"] = False
     save_checkpoint(args.out, model, metadata)
-    print(f"remote adapt: {report.summary()}", file=sys.stderr)
+    print(f"remote adapt: {report}", file=sys.stderr)
     print(
-        f"remote adapt: EPE against TV-L1 on {len(check)} pairs {before:.3f} -> {after:.3f} px "
-        f"after {result.epochs_completed} epochs ({result.wall_time_s:.0f} s); wrote {args.out}"
+        f"remote adapt: held-out EPE against TV-L1 on {len(held_out_indices)} pairs "
+        f"{before:.3f} -> {after:.3f} px (epoch {kept_epoch} of {result.epochs_completed} kept, "
+        f"{result.wall_time_s:.0f} s); wrote {args.out}"
     )
     return 0

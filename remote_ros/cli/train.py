@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 from dataclasses import fields
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from remote_ros.cli import UserError, add_frame_stride_argument
@@ -255,6 +256,24 @@ def _model(args: argparse.Namespace) -> tuple[Any, dict | None, dict | None]:
     return build_model(config), None, None
 
 
+def _flow_record(
+    given: str | None, flow_weights: str | None, saved: dict | None, initial: dict | None
+) -> dict | None:
+    """The ``flow_provenance`` of this run: read from the ``--flow-weights`` file when given,
+    else carried over from the resumed or --init checkpoint, else read from the inherited
+    ``flow_weights`` path if that file is here; None when nothing says."""
+    from remote_core.train.provenance import flow_provenance
+
+    if given:
+        return flow_provenance(given)
+    carried = (saved or {}).get("flow_provenance") or (initial or {}).get("flow_provenance")
+    if carried is not None:
+        return carried
+    if flow_weights and Path(flow_weights).is_file():
+        return flow_provenance(flow_weights)
+    return None
+
+
 def run(args: argparse.Namespace) -> int:
     """Open the data, build or resume the model, train, report where the checkpoints are."""
     import torch
@@ -320,6 +339,10 @@ def run(args: argparse.Namespace) -> int:
             or (saved or {}).get("flow_weights")
             or (initial or {}).get("flow_weights")
         )
+        try:
+            flow_record = _flow_record(args.flow_weights, flow_weights, saved, initial)
+        except ValueError as exc:
+            raise UserError(str(exc)) from exc
         if frozen and not flow_weights:
             notes.append(
                 "warning: the built-in FastFlowNet is frozen at its random initialisation "
@@ -358,6 +381,7 @@ def run(args: argparse.Namespace) -> int:
                 else (saved or {}).get("init_provenance")
             ),
             "flow_weights": flow_weights,
+            "flow_provenance": flow_record,
             "shared_weights": args.shared_weights or (saved or {}).get("shared_weights"),
             "flow_net_frozen": bool(frozen),
             "intrinsics": training_intrinsics(train_sequences, crop),
