@@ -42,12 +42,17 @@ def least_squares_scale(pred: np.ndarray, true: np.ndarray) -> float:
     return float(np.sum(pred * true) / max(float(np.sum(pred * pred)), 1e-30))
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """This script's command line (bench/train_shipped.sh --dry-run is checked against it)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("source", help="checkpoint to calibrate")
     parser.add_argument("target", help="calibrated checkpoint to write")
     parser.add_argument("--data", nargs="+", required=True, help="held-out bags or sim: specs")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     t_true, t_pred, r_true, r_pred = [], [], [], []
     for seq in open_sources(args.data):
         loaded = load_tracker(args.source, initial_pose=seq.poses[0])

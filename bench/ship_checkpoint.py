@@ -8,7 +8,9 @@ scheduler state that only ``--resume`` needs); ``shipped_from`` records the sour
 checkpoint trained before `remote train` recorded its training cameras gets ``intrinsics`` here
 when all its data are ``sim:`` specs (their intrinsics follow from the spec alone), and
 ``init_provenance`` (how its ``--init`` checkpoint was made, stage by stage) from the init files
-when it was trained before `remote train` recorded that. Weights are stored as float16
+when it was trained before `remote train` recorded that, and ``flow_provenance`` (the flow
+network's own data seeds, epoch and EPE) from its ``flow_weights`` file when that is here and
+the run did not record it. Weights are stored as float16
 (restored to float32 on load), which halves the file.
 """
 
@@ -21,6 +23,7 @@ from pathlib import Path
 from remote_core.models.checkpoint import load_checkpoint, save_checkpoint
 from remote_core.train.intrinsics import cropped_camera
 from remote_core.train.loop import training_provenance
+from remote_core.train.provenance import flow_provenance
 from remote_core.train.sources import SIM_PREFIX, sim_config
 
 SIZE_LIMIT_BYTES = 32 * 1024 * 1024
@@ -38,17 +41,25 @@ def init_provenance(init: str | None, depth: int = 8) -> dict | None:
     return provenance
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """This script's command line (bench/train_shipped.sh --dry-run is checked against it)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("source", help="a best.pt / last.pt from `remote train`")
     parser.add_argument("target", help="where to write the shipped checkpoint")
     parser.add_argument("--note", default="", help="free text stored as metadata['note']")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     model, metadata = load_checkpoint(args.source)
     metadata.pop("resume", None)
     metadata["shipped_from"] = str(args.source)
     if "init_provenance" not in metadata:
         metadata["init_provenance"] = init_provenance(metadata.get("init"))
+    flow_weights = metadata.get("flow_weights")
+    if metadata.get("flow_provenance") is None and flow_weights and Path(flow_weights).is_file():
+        metadata["flow_provenance"] = flow_provenance(flow_weights)
     data = metadata.get("data") or []
     if "intrinsics" not in metadata and data and all(d.startswith(SIM_PREFIX) for d in data):
         cameras = []

@@ -1,19 +1,47 @@
 #!/usr/bin/env bash
-# The recipe of the shipped checkpoint remote_ros/data/remote_sim.pt (docs/results.md), step by
-# step. Run from the repository root after `make setup`:
-#     bash bench/train_shipped.sh            # every step
-#     bash bench/train_shipped.sh pose ship  # only the named steps
-# Steps: flow (FastFlowNet pre-training on exact simulator flow), warm (warm start from the
-# previous shipped file), pose (the pose network, FastFlowNet frozen), more (the pose run
-# continued from its last epoch with twice the colon sequences and colon in validation),
-# colon (fine-tuning of the shipped file with plain, not randomised, colon
-# sequences added), calibrate (output scales fitted on held-out nasal sequences), ship (fp16 copy
-# with provenance). Wall times on the
-# 2-core development machine are in docs/results.md.
+# The recipe of the shipped checkpoint remote_ros/data/remote_sim.pt (docs/training.md, figures
+# in docs/results.md), step by step, each step reading only what an earlier step wrote. Run from
+# the repository root after `make setup`:
+#     bash bench/train_shipped.sh                  # every step, in order (hours)
+#     bash bench/train_shipped.sh pose more        # only the named steps (their inputs must exist)
+#     bash bench/train_shipped.sh --dry-run [STEP]  # print the commands, run nothing
+# Steps, in order:
+#   flow           FastFlowNet pre-training on exact simulator flow       -> runs/flow_pre
+#   warm           warm start of the `remote` config from the 64 x 64 file shipped at commit
+#                  WARM_FROM (taken from git history)                     -> runs/ship/init.pt
+#   pose           the pose network, FastFlowNet frozen                   -> runs/ship
+#   more           pose run continued with twice the colon sequences      -> runs/more
+#   more-calibrate output scales fitted on held-out nasal sequences       -> runs/more/calibrated.pt
+#   more-ship      fp16 copy with provenance                              -> runs/more/shipped.pt
+#   colon          fine-tuning with plain (not randomised) colon sequences -> runs/colon
+#   calibrate      output scales again                                    -> runs/colon/calibrated.pt
+#   ship           the shipped file                                  -> remote_ros/data/remote_sim.pt
+# Wall times on the 2-core development machine are in docs/results.md.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
-source install/setup.bash
-steps=${*:-flow warm pose more colon calibrate ship}
+dry_run=0
+if [[ ${1:-} == --dry-run ]]; then
+    dry_run=1
+    shift
+else
+    source install/setup.bash
+fi
+all_steps="flow warm pose more more-calibrate more-ship colon calibrate ship"
+steps=${*:-$all_steps}
+# The file the warm step starts from: remote_ros/data/remote_sim.pt as shipped at this commit
+# (the `remote` config at 64 x 64, "plane" attention, 29 epochs).
+WARM_FROM=4d5733c
+NOTE="recipe: bash bench/train_shipped.sh; figures: docs/results.md"
+
+# Each command, printed one per line (shell-quoted) with --dry-run, else run.
+run() {
+    if ((dry_run)); then
+        printf '%q ' "$@"
+        printf '\n'
+    else
+        "$@"
+    fi
+}
 
 # Domain-randomised simulator data (remote_core.sim.randomised_config), rendered at 160 x 160
 # and area-resized to the 128 x 128 network input. Seeds are disjoint from every held-out seed.
@@ -22,21 +50,34 @@ specs() {  # specs FIRST LAST SCENE FRAMES [SUFFIX]
 }
 
 for step in $steps; do
+    if [[ " $all_steps " != *" $step "* ]]; then
+        echo "unknown step $step (the steps: $all_steps)" >&2
+        exit 2
+    fi
+done
+
+for step in $steps; do
     case $step in
     flow)
         # Pinhole (no lens distortion) so the exact flow labels hold.
-        remote train-flow --mode pretrain \
+        run remote train-flow --mode pretrain \
             --data $(specs 5000 5047 nasal 40 random_pinhole) $(specs 5100 5123 colon 40 random_pinhole) \
             --val $(specs 5900 5901 nasal 40 random_pinhole) $(specs 5910 5911 colon 40 random_pinhole) \
             --input-size 128 128 --epochs 100 --steps-per-epoch 60 --batch-size 8 --lr 2e-4 \
             --time-limit 24 --threads 2 --no-progress --out runs/flow_pre
         ;;
     warm)
-        python bench/warm_start.py remote_ros/data/remote_sim.pt runs/ship/init.pt \
+        run mkdir -p runs/warm
+        if ((dry_run)); then
+            echo "git show $WARM_FROM:remote_ros/data/remote_sim.pt > runs/warm/predecessor.pt"
+        else
+            git show "$WARM_FROM:remote_ros/data/remote_sim.pt" >runs/warm/predecessor.pt
+        fi
+        run python bench/warm_start.py runs/warm/predecessor.pt runs/ship/init.pt \
             --config remote --input-size 128 128
         ;;
     pose)
-        remote train --init runs/ship/init.pt --flow-weights runs/flow_pre/flow_best.pt \
+        run remote train --init runs/ship/init.pt --flow-weights runs/flow_pre/flow_best.pt \
             --data $(specs 6000 6063 nasal 100 random) $(specs 6100 6123 colon 100 random) \
             --val $(specs 6900 6902 nasal 150 random) \
             --crop center --batch-size 16 --steps-per-epoch 100 --lr 5e-4 --loss-init -6.91 -3 \
@@ -45,17 +86,25 @@ for step in $steps; do
         ;;
     more)
         # New optimiser at the decayed lr; the loss weights continue from epoch 12's values.
-        remote train --init runs/ship/last.pt \
+        run remote train --init runs/ship/last.pt \
             --data $(specs 6000 6063 nasal 100 random) $(specs 6100 6147 colon 100 random) \
             --val $(specs 6900 6902 nasal 150 random) $(specs 6910 6911 colon 150 random) \
             --crop center --batch-size 16 --steps-per-epoch 100 --lr 4e-4 --loss-init -7.45 -3.54 \
             --mirror --bf16 --cache-frames --threads 1 --epochs 200 --time-limit 80 \
             --no-progress --out runs/more
         ;;
+    more-calibrate)
+        run python bench/calibrate_output.py runs/more/best.pt runs/more/calibrated.pt \
+            --data $(specs 3400 3405 nasal 200 random)
+        ;;
+    more-ship)
+        run python bench/ship_checkpoint.py runs/more/calibrated.pt runs/more/shipped.pt \
+            --note "$NOTE"
+        ;;
     colon)
-        # From the previous shipped file (the calibrated output of `more`): the nasal and
-        # randomised colon data of `more` plus 24 plain colon sequences, lr halved.
-        remote train --init remote_ros/data/remote_sim.pt \
+        # From the calibrated, shipped output of `more`: the nasal and randomised colon data
+        # of `more` plus 24 plain colon sequences, lr halved.
+        run remote train --init runs/more/shipped.pt \
             --data $(specs 6000 6063 nasal 100 random) $(specs 6100 6147 colon 100 random) \
             $(specs 6150 6173 colon 100) \
             --val $(specs 6900 6902 nasal 150 random) $(specs 6910 6911 colon 150 random) \
@@ -65,15 +114,15 @@ for step in $steps; do
             --no-progress --out runs/colon
         ;;
     calibrate)
-        python bench/calibrate_output.py runs/colon/best.pt runs/colon/calibrated.pt \
+        run python bench/calibrate_output.py runs/colon/best.pt runs/colon/calibrated.pt \
             --data $(specs 3400 3405 nasal 200 random)
         ;;
     ship)
-        python bench/ship_checkpoint.py runs/colon/calibrated.pt remote_ros/data/remote_sim.pt \
-            --note "recipe: bash bench/train_shipped.sh; figures: docs/results.md"
+        run python bench/ship_checkpoint.py runs/colon/calibrated.pt remote_ros/data/remote_sim.pt \
+            --note "$NOTE"
         ;;
     *)
-        echo "unknown step $step (flow, warm, pose, more, calibrate, ship)" >&2
+        echo "unknown step $step (the steps: $all_steps)" >&2
         exit 2
         ;;
     esac

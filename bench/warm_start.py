@@ -22,14 +22,19 @@ from remote_core.models.checkpoint import load_checkpoint, save_checkpoint
 from remote_core.models.config import resolve_config
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """This script's command line (bench/train_shipped.sh --dry-run is checked against it)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("source", help="checkpoint to take the weights from")
     parser.add_argument("target", help="where to write the warm-started checkpoint")
     parser.add_argument("--config", default="remote", help="architecture of the new model")
     parser.add_argument("--input-size", nargs=2, type=int, metavar=("H", "W"))
     parser.add_argument("--seed", type=int, default=0, help="seed of the fresh parameters")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     old, old_metadata = load_checkpoint(args.source)
     config = resolve_config(args.config)
     if args.input_size:
