@@ -260,6 +260,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from remote_core.frames import parse_crop
+    from remote_core.motion_prior import METADATA_KEY, fit_sequences_prior
     from remote_core.train.augment import ColorJitter
     from remote_core.train.distributed import init_distributed, shutdown_distributed
     from remote_core.train.intrinsics import training_intrinsics
@@ -361,6 +362,9 @@ def run(args: argparse.Namespace) -> int:
             "shared_weights": args.shared_weights or (saved or {}).get("shared_weights"),
             "flow_net_frozen": bool(frozen),
             "intrinsics": training_intrinsics(train_sequences, crop),
+            METADATA_KEY: fit_sequences_prior(
+                train_sequences, config.frame_stride, source=" ".join(map(str, args.data))
+            ).to_metadata(),
             "notes": [*(saved or {}).get("notes", []), *notes],
         }
         if ctx.is_main:
