@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import subprocess
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -100,6 +101,11 @@ def test_constant_velocity_is_exact_on_constant_motion_and_ratios_follow() -> No
     np.testing.assert_allclose(
         constant_velocity(trajectory, prior).estimate, poses[indices], atol=1e-12
     )
+    slide = make_pose(np.eye(3), [1e-4, 0.0, 5e-4])
+    straight = _constant_motion(9, slide)
+    per_frame = fit_motion_prior(np.repeat(slide[None], 5, axis=0), stride=1)
+    moved = constant_velocity(replace(trajectory, ground_truth=straight[indices]), per_frame)
+    np.testing.assert_allclose(moved.estimate, straight[indices], atol=1e-12)
     comparison = prior_comparison(trajectory, prior)
     assert comparison["ratios"]["no_motion"]["ATE_m"] == pytest.approx(1.0)
     assert comparison["constant_velocity"]["ATE_m"] < 1e-9
@@ -169,4 +175,5 @@ def test_finetune_end_to_end_lowers_validation_error_and_writes_full_metadata(
     assert record["base_checkpoint"] == str(base) and len(record["base_sha256"]) == 64
     assert (record["train_frames"], record["val_frames"]) == (38, 10)
     assert metadata["motion_prior"]["pairs"] > 0 and metadata["init"] == str(base)
-    assert (tmp_path / "ft.run" / "best.pt").is_file()
+    assert (tmp_path / "ft.run" / "log.csv").is_file()
+    assert not (tmp_path / "ft.run" / "last.pt").exists()

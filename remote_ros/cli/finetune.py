@@ -111,7 +111,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=_positive(int), metavar="N", help="torch CPU threads")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
-        "--work", metavar="DIR", help="run folder for logs and epochs (default OUT's stem + .run)"
+        "--work", metavar="DIR", help="folder for the run's log and curves (default OUT.run)"
     )
     parser.add_argument("--no-progress", action="store_true")
     parser.set_defaults(func=run)
@@ -122,7 +122,7 @@ def _say(text: str) -> None:
 
 
 def _camera_to_tool(args: argparse.Namespace, tracker: Any, seq: Any, base: Path) -> tuple:
-    """(X, calibration record, calibration or None) from --calibration or the hand-eye."""
+    """(X, the calibration record for the metadata) from --calibration or the hand-eye."""
     import numpy as np
 
     from remote_core.handeye import HandEyeError, load_calibration
@@ -135,12 +135,12 @@ def _camera_to_tool(args: argparse.Namespace, tracker: Any, seq: Any, base: Path
         except (OSError, ValueError) as exc:
             raise UserError(str(exc)) from exc
         source = f"file:{args.calibration}"
-        return calibration.camera_to_tool, calibration_record(calibration, source), calibration
+        return calibration.camera_to_tool, calibration_record(calibration, source)
     try:
         calibration, _trajectory = calibrate_camera_to_tool(tracker, seq, f"tracker:{base}")
     except HandEyeError as exc:
         _say(f"warning: {exc}; going on with X = identity (the labels' frame is learnt)")
-        return np.eye(4), calibration_record(None, f"identity: hand-eye refused: {exc}"), None
+        return np.eye(4), calibration_record(None, f"identity: hand-eye refused: {exc}")
     _say(calibration.describe())
     if calibration.rotation_std_deg > MAX_ROTATION_STD_DEG:
         _say(
@@ -149,7 +149,7 @@ def _camera_to_tool(args: argparse.Namespace, tracker: Any, seq: Any, base: Path
             "motion that turns the scope for a better X, or give --calibration"
         )
     record = calibration_record(calibration, calibration.source)
-    return calibration.camera_to_tool, record, calibration
+    return calibration.camera_to_tool, record
 
 
 def run(args: argparse.Namespace) -> int:
@@ -195,7 +195,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"{args.labelled}: holds {len(sequences)} sequences; give one recording")
     seq = sequences[0]
     stride = options.frame_stride
-    X, calibration, _calibration = _camera_to_tool(args, options.build(model), seq, base)
+    X, calibration = _camera_to_tool(args, options.build(model), seq, base)
     try:
         train_part, val_part = split_recording(seq, X, args.val_fraction, stride)
         prior = fit_sequences_prior([train_part], stride, source=f"{args.labelled} (training)")
@@ -314,6 +314,8 @@ def run(args: argparse.Namespace) -> int:
         },
     )
     save_checkpoint(out, model, saved)
+    for spent in ("best.pt", "last.pt"):  # OUT holds the weights kept; logs and curves stay
+        (work / spent).unlink(missing_ok=True)
     _say(f"{result.epochs_completed} epochs in {result.wall_time_s:.0f} s; wrote {out}")
     print(f"validation (last {args.val_fraction:.0%} of {args.labelled}): {_ratios_text(after)}")
     return 0
