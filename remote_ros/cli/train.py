@@ -14,7 +14,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from remote_ros.cli import UserError, add_frame_stride_argument
-from remote_ros.cli._sources import add_tf_label_arguments, open_sources, tf_labels_from_args
+from remote_ros.cli._sources import (
+    add_tf_label_arguments,
+    camera_to_tool_from_args,
+    open_sources,
+    tf_labels_from_args,
+)
 
 if TYPE_CHECKING:
     from remote_core.frames import CropSpec
@@ -278,6 +283,7 @@ def run(args: argparse.Namespace) -> int:
     """Open the data, build or resume the model, train, report where the checkpoints are."""
     import torch
 
+    from remote_core.data.tool_frame import camera_to_tool_to_list
     from remote_core.frames import parse_crop
     from remote_core.motion_prior import METADATA_KEY, fit_sequences_prior
     from remote_core.train.augment import ColorJitter
@@ -353,8 +359,10 @@ def run(args: argparse.Namespace) -> int:
         crop = _crop(args.crop) if args.crop else parse_crop((saved or {}).get("crop"))
         jitter = ColorJitter(*(4 * [args.jitter])) if args.jitter > 0 else None
         tf_labels = tf_labels_from_args(args)
-        train_sequences = open_sources(args.data, args.format, tf_labels)
-        val_sequences = open_sources(args.val, args.format, tf_labels) if args.val else []
+        camera_to_tool = camera_to_tool_from_args(args)
+        tool_x = None if tf_labels is not None else camera_to_tool
+        train_sequences = open_sources(args.data, args.format, tf_labels, tool_x)
+        val_sequences = open_sources(args.val, args.format, tf_labels, tool_x) if args.val else []
         try:
             train_set = PairDataset(
                 train_sequences,
@@ -389,6 +397,11 @@ def run(args: argparse.Namespace) -> int:
             METADATA_KEY: fit_sequences_prior(
                 train_sequences, config.frame_stride, source=" ".join(map(str, args.data))
             ).to_metadata(),
+            # X = T_tool_cam the labels were mapped to the camera with (T_world_cam =
+            # T_world_tool @ X); `remote evaluate` scores in that tool frame by default.
+            "camera_to_tool": (
+                None if camera_to_tool is None else camera_to_tool_to_list(camera_to_tool)
+            ),
             "notes": [*(saved or {}).get("notes", []), *notes],
         }
         if ctx.is_main:
