@@ -13,6 +13,18 @@ from remote_core.geometry_torch import quat_log
 FASTFLOWNET_LEVEL_WEIGHTS = (0.32, 0.08, 0.02, 0.01, 0.005)  # levels 6 (coarsest) .. 2
 
 
+def _check_pose_vectors(prediction: Tensor, target: Tensor, who: str) -> None:
+    """ValueError unless both are [B, 7] of one batch size."""
+    for name, x in (("prediction", prediction), ("target", target)):
+        if x.ndim != 2 or x.shape[1] != 7:
+            raise ValueError(f"{who}: {name} must have shape [B, 7], got {tuple(x.shape)}")
+    if prediction.shape != target.shape:
+        raise ValueError(
+            f"{who}: prediction {tuple(prediction.shape)} and target "
+            f"{tuple(target.shape)} differ in batch size"
+        )
+
+
 class GeometricLoss(nn.Module):
     """Pose loss with learnable homoscedastic weights (paper; NOTES §2):
 
@@ -32,16 +44,7 @@ class GeometricLoss(nn.Module):
 
     def errors(self, prediction: Tensor, target: Tensor) -> tuple[Tensor, Tensor]:
         """Unweighted terms: translation L1 (metres) and quaternion-log L1 (radians)."""
-        for name, x in (("prediction", prediction), ("target", target)):
-            if x.ndim != 2 or x.shape[1] != 7:
-                raise ValueError(
-                    f"GeometricLoss: {name} must have shape [B, 7], got {tuple(x.shape)}"
-                )
-        if prediction.shape != target.shape:
-            raise ValueError(
-                f"GeometricLoss: prediction {tuple(prediction.shape)} and target "
-                f"{tuple(target.shape)} differ in batch size"
-            )
+        _check_pose_vectors(prediction, target, "GeometricLoss")
         translation = (prediction[:, :3] - target[:, :3]).abs().mean()
         rotation = (quat_log(prediction[:, 3:]) - quat_log(target[:, 3:])).abs().mean()
         return translation, rotation
@@ -58,6 +61,41 @@ class GeometricLoss(nn.Module):
             "translation_log_var": float(self.translation_log_var.detach()),
             "rotation_log_var": float(self.rotation_log_var.detach()),
         }
+
+
+def pose_residuals(prediction: Tensor, target: Tensor) -> Tensor:
+    """Per-component residuals [B, 6] of pose vectors [B, 7]: ``t - t^`` (metres) and
+    ``log q - log q^`` (radians, half the rotation angle), the terms of `GeometricLoss`."""
+    _check_pose_vectors(prediction, target, "pose_residuals")
+    return torch.cat(
+        [
+            prediction[:, :3] - target[:, :3],
+            quat_log(prediction[:, 3:]) - quat_log(target[:, 3:]),
+        ],
+        dim=1,
+    )
+
+
+class LaplaceNLL(nn.Module):
+    """The negative log-likelihood that matches `GeometricLoss`'s L1 terms, per pose component:
+
+    ``NLL = mean over batch and the 6 components of |e| / b + log b``  (+ log 2, dropped)
+
+    with ``e`` the residuals of `pose_residuals` (translation m, log q rad) and ``log b`` [B, 6]
+    the predicted Laplace log-scales (``PoseNet.forward_uncertain``). Minimised over b at
+    ``b = |e|``: a head trained with it predicts the expected absolute error of each component
+    (its standard deviation is ``sqrt(2) b``).
+    """
+
+    def forward(self, prediction: Tensor, target: Tensor, log_scale: Tensor) -> Tensor:
+        """Scalar NLL of predictions [B, 7] with log-scales [B, 6] against targets [B, 7]."""
+        residual = pose_residuals(prediction, target)
+        if log_scale.shape != residual.shape:
+            raise ValueError(
+                f"LaplaceNLL: log_scale must have shape {tuple(residual.shape)}, "
+                f"got {tuple(log_scale.shape)}"
+            )
+        return (residual.abs() * torch.exp(-log_scale) + log_scale).mean()
 
 
 class MultiScaleFlowLoss(nn.Module):

@@ -44,6 +44,7 @@ from numpy.typing import NDArray
 from torch import Tensor
 
 from remote_core.geometry import pose_to_vec
+from remote_core.models.remote import PairOutput
 from remote_core.tracker import TrackedPose, Tracker
 
 if TYPE_CHECKING:
@@ -97,12 +98,13 @@ def _given(answer: tuple[int, TrackedPose | None]) -> Iterator[tuple[int, Tracke
 @dataclass
 class _Pair:
     """One scheduled pair: its two preprocessed frames, the new frame's encoding (set by the
-    worker as soon as it has it) and the worker's ``(pose [1, 7], encoding)``."""
+    worker as soon as it has it) and the worker's `PairOutput` (pose, uncertainty, flow and
+    encoding)."""
 
     prev: Tensor
     cur: Tensor
     cur_cache: Future[Any] = field(default_factory=Future)
-    result: Future[tuple[Tensor, Any]] | None = None
+    result: Future[PairOutput] | None = None
 
 
 class _ScheduleNet:
@@ -116,6 +118,10 @@ class _ScheduleNet:
     ) -> tuple[Tensor, None]:
         self.asked.append((prev, cur))
         return _NO_MOTION, None
+
+    def predict_detailed(self, prev: Tensor, cur: Tensor, prev_cache: Any = None) -> PairOutput:
+        self.asked.append((prev, cur))
+        return PairOutput(_NO_MOTION, None, None, None)
 
 
 class _WorkerResults:
@@ -141,7 +147,7 @@ class _WorkerResults:
         self.queue.append(pair)
         return pair
 
-    def _work(self, pair: _Pair, handed: Future[Any] | None) -> tuple[Tensor, Any]:
+    def _work(self, pair: _Pair, handed: Future[Any] | None) -> PairOutput:
         with torch.inference_mode():
             try:
                 cur_cache = self.net.encode_frame(pair.cur)
@@ -150,11 +156,16 @@ class _WorkerResults:
                 raise
             pair.cur_cache.set_result(cur_cache)
             prev_cache = self.net.encode_frame(pair.prev) if handed is None else handed.result()
-            return self.net.pair_head(pair.prev, pair.cur, prev_cache, cur_cache), cur_cache
+            detailed = getattr(self.net, "pair_head_detailed", None)
+            if detailed is not None:
+                return detailed(pair.prev, pair.cur, prev_cache, cur_cache)
+            pose = self.net.pair_head(pair.prev, pair.cur, prev_cache, cur_cache)
+            return PairOutput(pose, None, None, cur_cache)
 
-    def predict_pair(self, prev: Tensor, cur: Tensor, prev_cache: Any = None) -> tuple[Tensor, Any]:
-        """What the tracker's ``predict_pair`` call gets: the next scheduled result when it is
-        for these two frames, else (the schedule went astray) the network's answer now."""
+    def predict_detailed(self, prev: Tensor, cur: Tensor, prev_cache: Any = None) -> PairOutput:
+        """What the tracker's ``predict_detailed`` call gets: the next scheduled result when it
+        is for these two frames, else (the schedule went astray) the network's answer now
+        (uncertainty and flow None where the network gives none)."""
         if self.queue:
             pair = self.queue[0]
             if torch.equal(pair.prev, prev) and torch.equal(pair.cur, cur):
@@ -163,7 +174,16 @@ class _WorkerResults:
                 return pair.result.result()
         self.diverged = True
         self.drop()
-        return self.net.predict_pair(prev, cur, prev_cache)
+        detailed = getattr(self.net, "predict_detailed", None)
+        if detailed is not None:
+            return detailed(prev, cur, prev_cache)
+        pose, cache = self.net.predict_pair(prev, cur, prev_cache)
+        return PairOutput(pose, None, None, cache)
+
+    def predict_pair(self, prev: Tensor, cur: Tensor, prev_cache: Any = None) -> tuple[Tensor, Any]:
+        """`predict_detailed`'s pose and encoding."""
+        out = self.predict_detailed(prev, cur, prev_cache)
+        return out.pose, out.cache
 
     def drop(self) -> None:
         """Forget every scheduled pair (waiting ones cancelled, running ones finished)."""

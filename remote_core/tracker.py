@@ -63,14 +63,29 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike, NDArray
 
+from remote_core.consistency import (
+    CheckHistory,
+    composition_disagreement,
+    default_intrinsics,
+    flow_explanation_ratio,
+    scale_intrinsics,
+)
 from remote_core.frames import (
     CropSpec,
     FrameCheck,
     check_frame,
     parse_crop,
     prepare_frame,
+    resolve_crop,
+)
+from remote_core.fusion import (
+    FusedMotion,
+    MotionFilter,
+    accumulate_covariance,
+    network_variance,
 )
 from remote_core.geometry import vec_to_pose
+from remote_core.motion_prior import MotionPrior, motion_to_pose, pose_to_motion
 from remote_core.perf.inference import prepare_for_inference
 from remote_core.stamps import (
     PERIOD_JUMP_PERIODS,
@@ -133,6 +148,20 @@ class TrackedPose:
     ``uniform``, ``geometry``, ``size_change``, ``bad_output``; OUT_OF_ORDER ``stale``,
     ``time_jump``; REANCHORED ``gap``, ``size_change``, ``recovered``, ``time_jump``; empty
     otherwise."""
+    network_relative: NDArray[np.float64] | None = None
+    """TRACKING only: the network's own relative pose (``relative`` is the fused one when
+    fusion is on, this one otherwise)."""
+    fusion: FusedMotion | None = None
+    """TRACKING only: what the fusion filter made of the pair (prior, weights, variances)."""
+    covariance: NDArray[np.float64] | None = None
+    """The pose's 6x6 covariance over [t (m), rotation vector (rad)] perturbations in the
+    current camera frame (module docstring, 5); None when no pair variance is known."""
+    image_ratio: float = math.nan
+    """TRACKING only: the label-free image check's ratio (`remote_core.consistency`; NaN when
+    not run)."""
+    consistency: tuple[float, float] | None = None
+    """TRACKING only, every ``consistency_interval``-th pair: (translation disagreement relative
+    to the direct pair's translation, rotation disagreement in degrees)."""
 
     @property
     def is_estimate(self) -> bool:
@@ -187,6 +216,14 @@ class Tracker:
         precision: "auto" (bf16 where the device has native bf16, else fp32), "fp32" (the
             reference path) or "bf16": see ``remote_core.perf.inference``; ``self.precision``
             is the resolved one. bf16 runs a converted copy of ``model``.
+        fusion: chain the pair motion fused with the motion prior (module docstring, 5); False
+            chains the network's own (the paper's raw numbers).
+        image_check: run the label-free image check on each pair (needs the network's flow).
+        consistency_interval: every n-th pair also predicts the double pair for the
+            self-consistency check (one pair head more per n pairs); 0: never.
+        motion_prior: the checkpoint's training motion prior (the filter's anchor); None: zero.
+        intrinsics: K [3, 3] of the native frames, for the image check; None: a 90 degree
+            horizontal field of view at the network input (`set_intrinsics` changes it).
     """
 
     threads: int
@@ -208,7 +245,14 @@ class Tracker:
         reuse_features: bool = True,
         frame_check: FrameCheck | None = None,
         precision: str = "auto",
+        fusion: bool = True,
+        image_check: bool = True,
+        consistency_interval: int = 8,
+        motion_prior: MotionPrior | None = None,
+        intrinsics: ArrayLike | None = None,
     ) -> None:
+        if consistency_interval < 0:
+            raise ValueError(f"consistency_interval must be >= 0, got {consistency_interval}")
         if frame_stride < 1:
             raise ValueError(f"frame_stride must be >= 1, got {frame_stride}")
         if pairing_tolerance < 0:
@@ -238,6 +282,13 @@ class Tracker:
         self._initial_pose = (
             np.eye(4) if initial_pose is None else check_pose(initial_pose, "initial_pose")
         )
+        self.fusion = bool(fusion)
+        self.image_check = bool(image_check)
+        self.consistency_interval = int(consistency_interval)
+        self.motion_filter = MotionFilter(motion_prior, self.frame_stride)
+        self.checks = CheckHistory()
+        self._native_K = None if intrinsics is None else np.array(intrinsics, dtype=np.float64)
+        self._input_K: dict[tuple[int, int], NDArray[np.float64]] = {}
         self.reset()
 
     @classmethod
@@ -311,6 +362,23 @@ class Tracker:
         self._held_shape: tuple[int, int] | None = None
         self._chain_length = 0
         self._periods.restart()
+        self.motion_filter.reset()
+        self.checks.clear()
+        self._covariance: NDArray[np.float64] | None = None
+        self._before_anchor: tuple[_Anchor, NDArray[np.float64]] | None = None
+        """The anchor before the current one and the network's relative pose from it to the
+        current anchor (for the self-consistency check)."""
+
+    def set_intrinsics(self, K: ArrayLike | None) -> None:
+        """K [3, 3] of the native frames for the image check (None: the 90 degree default),
+        e.g. from camera_info."""
+        self._native_K = None if K is None else np.array(K, dtype=np.float64)
+        self._input_K.clear()
+
+    def label_free_summary(self) -> dict[str, float]:
+        """The label-free checks over the recent pairs (`CheckHistory.summary`), for
+        /diagnostics and logs."""
+        return self.checks.summary()
 
     def set_pose(self, pose: ArrayLike) -> None:
         """Set the current pose: the anchor frame is at ``pose`` and chaining continues from it."""
@@ -324,6 +392,8 @@ class Tracker:
         twin._periods = self._periods.copy()
         twin._timeline = copy.copy(self._timeline)
         twin._pose = self._pose.copy()
+        twin.motion_filter = copy.deepcopy(self.motion_filter)
+        twin.checks = copy.deepcopy(self.checks)
         return twin
 
     def push(self, rgb: NDArray[np.uint8], stamp_ns: int) -> TrackedPose | None:
@@ -426,24 +496,66 @@ class Tracker:
             return None
         return (stamp_ns - self._anchor.stamp_ns) / period
 
-    def _predict(self, anchor: _Anchor, tensor: torch.Tensor) -> tuple[NDArray[np.float64], Any]:
-        """The network's relative pose vector [7] anchor -> frame, and the frame's feature cache."""
+    def _predict(
+        self, anchor: _Anchor, tensor: torch.Tensor, *, reuse: bool = True
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None, NDArray[np.float64] | None, Any]:
+        """The network's relative pose vector [7] anchor -> frame, its Laplace log-scales [6]
+        and flow [H, W, 2] (None where the network gives none), and the frame's feature cache.
+        ``reuse`` False uses no cached features (an extra pair, e.g. the consistency check)."""
         with torch.inference_mode():
+            detailed = getattr(self.model, "predict_detailed", None)
+            if detailed is not None and (self.fusion or self.image_check):
+                out = detailed(anchor.tensor, tensor, anchor.cache if reuse else None)
+                log_scale = None if out.log_scale is None else _numpy(out.log_scale[0])
+                flow = None if out.flow is None else _numpy(out.flow[0]).transpose(1, 2, 0)
+                return _numpy(out.pose[0]), log_scale, flow, out.cache
             if self.reuse_features:
-                out, cache = self.model.predict_pair(anchor.tensor, tensor, prev_cache=anchor.cache)
+                prev_cache = anchor.cache if reuse else None
+                out, cache = self.model.predict_pair(anchor.tensor, tensor, prev_cache=prev_cache)
             else:
                 out, cache = self.model(anchor.tensor, tensor), None
-        return out[0].detach().to("cpu", torch.float64).numpy(), cache
+        return _numpy(out[0]), None, None, cache
+
+    def _intrinsics_at_input(self, native_shape: tuple[int, int]) -> NDArray[np.float64]:
+        """K at the network input for frames of ``native_shape`` (height, width)."""
+        if native_shape not in self._input_K:
+            if self._native_K is None:
+                K = default_intrinsics(*self.input_size)
+            else:
+                box = resolve_crop(self.crop, native_shape[1], native_shape[0])
+                K = scale_intrinsics(self._native_K, native_shape, box, self.input_size)
+            self._input_K[native_shape] = K
+        return self._input_K[native_shape]
 
     def _track(self, anchor: _Anchor, frame: _Anchor, started: float) -> TrackedPose:
-        vector, frame.cache = self._predict(anchor, frame.tensor)
+        vector, log_scale, flow, frame.cache = self._predict(anchor, frame.tensor)
         # The output layer (``PoseOutput``) gives a unit quaternion whenever its input is finite,
         # and a finite relative pose chained onto a finite rigid pose stays finite: what can go
         # wrong is a non-finite output (e.g. NaN weights), and it never reaches the trajectory.
-        if not np.all(np.isfinite(vector)):
+        finite_scale = log_scale is None or bool(np.all(np.isfinite(log_scale)))
+        if not np.all(np.isfinite(vector)) or not finite_scale:
             detail = f"network output not finite: {vector.tolist()}"
             return self._reject(frame.stamp_ns, started, "bad_output", detail)
-        relative = vec_to_pose(vector)
+        network = vec_to_pose(vector)
+        ratio = math.nan
+        if self.image_check and flow is not None:
+            valid = anchor.tensor[0].mean(dim=0).cpu().numpy() > self.frame_check.dark_level
+            K = self._intrinsics_at_input(frame.native_shape)
+            ratio = flow_explanation_ratio(flow, network, K, valid)
+        consistency = self._consistency(frame, network)
+        period = self.frame_period_ns
+        span = self.frame_stride if period is None else (frame.stamp_ns - anchor.stamp_ns) / period
+        variance = None if log_scale is None else network_variance(log_scale)
+        fused = self.motion_filter.update(pose_to_motion(network), variance, span, ratio)
+        self.checks.add(ratio, consistency, fused)
+        if self.fusion:
+            relative, pair_variance = motion_to_pose(fused.motion), fused.variance
+        else:
+            relative, pair_variance = network, variance
+        if pair_variance is not None:
+            previous = np.zeros((6, 6)) if self._covariance is None else self._covariance
+            self._covariance = accumulate_covariance(previous, relative, pair_variance)
+        self._before_anchor = (anchor, network)
         self._pose = self._pose @ relative
         self._chain_length += 1
         self._anchor = frame
@@ -453,7 +565,27 @@ class Tracker:
             started,
             relative=relative,
             anchor_stamp_ns=anchor.stamp_ns,
+            network_relative=network,
+            fusion=fused,
+            image_ratio=ratio,
+            consistency=consistency,
         )
+
+    def _consistency(
+        self, frame: _Anchor, network: NDArray[np.float64]
+    ) -> tuple[float, float] | None:
+        """Every ``consistency_interval``-th pair: the network's double pair (anchor before
+        anchor -> frame) against the last two pairs composed (`composition_disagreement`)."""
+        interval = self.consistency_interval
+        if interval == 0 or self._before_anchor is None or (self._chain_length + 1) % interval:
+            return None
+        before, first = self._before_anchor
+        if before.native_shape != frame.native_shape:
+            return None
+        vector, _scale, _flow, _cache = self._predict(before, frame.tensor, reuse=False)
+        if not np.all(np.isfinite(vector)):
+            return None
+        return composition_disagreement(first, network, vec_to_pose(vector))
 
     def _reanchor(
         self,
@@ -465,6 +597,13 @@ class Tracker:
     ) -> TrackedPose:
         self._anchor = frame
         self._started = True
+        self._before_anchor = None
+        if self._covariance is not None and state is TrackState.REANCHORED:
+            # The motion over a gap is unknown: the prior's spread over it, at least.
+            period = self.frame_period_ns
+            span = self.frame_stride if period is None else self.frame_stride + 1
+            _motion, spread = self.motion_filter.predict(span)
+            self._covariance = self._covariance + np.diag(spread)
         return self._answer(state, frame.stamp_ns, started, detail=detail, reason=reason)
 
     def _reject(self, stamp_ns: int, started: float, reason: str, detail: str) -> TrackedPose:
@@ -493,6 +632,10 @@ class Tracker:
         anchor_stamp_ns: int | None = None,
         detail: str = "",
         reason: str = "",
+        network_relative: NDArray[np.float64] | None = None,
+        fusion: FusedMotion | None = None,
+        image_ratio: float = math.nan,
+        consistency: tuple[float, float] | None = None,
     ) -> TrackedPose:
         return TrackedPose(
             stamp_ns=stamp_ns,
@@ -504,7 +647,17 @@ class Tracker:
             anchor_stamp_ns=anchor_stamp_ns,
             detail=detail,
             reason=reason,
+            network_relative=network_relative,
+            fusion=fusion,
+            covariance=None if self._covariance is None else self._covariance.copy(),
+            image_ratio=image_ratio,
+            consistency=consistency,
         )
+
+
+def _numpy(tensor: torch.Tensor) -> NDArray[np.float64]:
+    """A float64 numpy copy of ``tensor`` on the CPU."""
+    return tensor.detach().to("cpu", torch.float64).numpy()
 
 
 def _config_input_size(model: torch.nn.Module) -> tuple[int, int]:

@@ -5,9 +5,10 @@ The ROS node, ``remote evaluate``, ``remote bench`` and validation during traini
 trained with wherever it runs ("same poses offline and live"):
 
 1. defaults: the dataclass field defaults (the paper's k = 4, no crop, ...);
-2. the checkpoint: its metadata ``frame_stride`` and ``crop`` (written by ``remote train``; a
-   ``crop`` of None there means trained on whole frames), and the network input size of the
-   model's config (``model.config.input_size``, (height, width), source ``model``);
+2. the checkpoint: its metadata ``frame_stride``, ``crop`` and ``motion_prior`` (written by
+   ``remote train``; a ``crop`` of None there means trained on whole frames), and the
+   network input size of the model's config (``model.config.input_size``, (height, width),
+   source ``model``);
 3. overrides: explicit node parameters or command-line flags; an override of None is "not
    given" and leaves the value below it.
 
@@ -40,6 +41,7 @@ from numpy.typing import ArrayLike
 
 from remote_core.frames import CropSpec, FrameCheck, parse_crop
 from remote_core.models.remote import PoseNet, at_input_size
+from remote_core.motion_prior import MotionPrior, MotionPriorError
 from remote_core.perf.backends import (
     check_backend,
     check_backend_precision,
@@ -51,7 +53,7 @@ from remote_core.perf.backends import (
 from remote_core.perf.inference import PRECISIONS
 from remote_core.tracker import Tracker
 
-CHECKPOINT_KEYS = ("frame_stride", "crop")
+CHECKPOINT_KEYS = ("frame_stride", "crop", "motion_prior")
 """The checkpoint metadata entries that set tracker options (same names as the options)."""
 
 _FRAME_CHECK = FrameCheck()
@@ -128,6 +130,22 @@ def _check_level(value: Any) -> float:
     return level
 
 
+def _check_interval(value: Any) -> int:
+    interval = _integer(value)
+    if interval < 0:
+        raise ValueError(f"must be >= 0 pairs (0: never), got {interval}")
+    return interval
+
+
+def _check_motion_prior(value: Any) -> MotionPrior | None:
+    if value is None or isinstance(value, MotionPrior):
+        return value
+    try:
+        return MotionPrior.from_metadata(value)
+    except MotionPriorError as exc:
+        raise ValueError(str(exc)) from None
+
+
 _CHECKS = {
     "frame_stride": _check_frame_stride,
     "input_size": _check_input_size,
@@ -141,6 +159,10 @@ _CHECKS = {
     "dark_level": _check_level,
     "bright_level": _check_level,
     "min_contrast": _check_level,
+    "fusion": _check_bool,
+    "image_check": _check_bool,
+    "consistency_interval": _check_interval,
+    "motion_prior": _check_motion_prior,
 }
 
 
@@ -180,6 +202,16 @@ class TrackerOptions:
     """Mean intensity (0..1) above which a frame is skipped as bad."""
     min_contrast: float = _FRAME_CHECK.min_contrast
     """Per-channel intensity std (0..1) below which a frame is skipped as bad."""
+    fusion: bool = True
+    """Chain each pair's motion fused with the motion prior (`remote_core.fusion`); False: the
+    network's own motion (the paper's raw numbers)."""
+    image_check: bool = True
+    """Run the label-free image check on each pair (`remote_core.consistency`)."""
+    consistency_interval: int = 8
+    """Every n-th pair also predicts the double pair for the self-consistency check; 0: never."""
+    motion_prior: MotionPrior | None = None
+    """The training data's per-pair motion (checkpoint metadata ``motion_prior``): the fusion
+    filter's anchor; None: zero motion."""
     sources: Mapping[str, str] = field(default_factory=dict, compare=False, repr=False)
     """Option name -> where its value came from: default, checkpoint, model or override."""
 
@@ -305,6 +337,10 @@ class TrackerOptions:
             return "on" if value else "off"
         if name == "threads" and value is None:
             return "torch's"
+        if name in ("fusion", "image_check"):
+            return "on" if value else "off"
+        if name == "motion_prior":
+            return "none" if value is None else f"{value.pairs} pairs at k={value.stride}"
         return str(value)
 
 

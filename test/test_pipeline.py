@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from pathlib import Path
 
@@ -64,7 +65,11 @@ def _assert_same(got, expected) -> None:
 
 def test_two_workers_answer_as_one_push_at_a_time(model) -> None:
     stream = _stream()
-    expected = _collect(_tracker(model), stream, workers=1)
+    one_at_a_time = list(answers(_tracker(model), stream, 1))
+    expected = [(i, _summary(a)) for i, a in one_at_a_time]
+    # The self-consistency check runs one more pair head every consistency_interval pairs.
+    checked = sum(a.consistency is not None for _, a in one_at_a_time)
+    assert checked >= 1
     states = {state for _, (state, *_rest) in expected}
     assert {"initialized", "tracking", "rejected", "reanchored"} <= states
     tracked = len([s for _, (s, *_r) in expected if s == "tracking"])
@@ -73,7 +78,7 @@ def test_two_workers_answer_as_one_push_at_a_time(model) -> None:
         net = _WatchedNet(model)
         _assert_same(_collect(_tracker(net), stream, workers), expected)
         # Every pair ran on the workers, none at once on the tracker's thread.
-        assert net.whole_pairs == 0 and len(net.head_threads) == tracked
+        assert net.whole_pairs == 0 and len(net.head_threads) == tracked + checked
         assert all(name.startswith("pair") for name in net.head_threads)
     assert torch.get_num_threads() == 1  # the fixture's, restored
 
@@ -105,6 +110,17 @@ class _WatchedNet(nn.Module):
         prev_cache = self.encode_frame(prev) if prev_cache is None else prev_cache
         cur_cache = self.encode_frame(cur)
         return self.pair_head(prev, cur, prev_cache, cur_cache), cur_cache
+
+    def pair_head_detailed(self, prev: Tensor, cur: Tensor, prev_cache, cur_cache):
+        """`pair_head` with the network's flow and uncertainty (the tracker's fusion input)."""
+        out = self.model.pair_head_detailed(prev, cur, prev_cache, cur_cache)
+        return dataclasses.replace(out, pose=self.pair_head(prev, cur, prev_cache, cur_cache))
+
+    def predict_detailed(self, prev: Tensor, cur: Tensor, prev_cache=None):
+        self.whole_pairs += 1
+        prev_cache = self.encode_frame(prev) if prev_cache is None else prev_cache
+        cur_cache = self.encode_frame(cur)
+        return self.pair_head_detailed(prev, cur, prev_cache, cur_cache)
 
 
 def test_a_non_finite_output_leaves_the_schedule_and_the_answers_stay_the_same(model) -> None:

@@ -17,6 +17,7 @@ from remote_core.frames import FrameError, prepare_frame
 from remote_core.geometry import chain_poses, make_pose, quat_to_rot, vec_to_pose
 from remote_core.models import build_model, get_config
 from remote_core.models.checkpoint import CheckpointError, save_checkpoint
+from remote_core.motion_prior import motion_to_pose
 from remote_core.tracker import PoseError, Tracker, TrackState
 from remote_ros.testing.frame_publisher import synthetic_frame
 
@@ -63,16 +64,47 @@ def test_stride_gives_a_pose_for_every_kth_frame_paired_by_stamp(model) -> None:
         assert acted[i].stamp_ns == START + i * PERIOD
 
 
-def test_poses_chain_the_networks_relative_poses(model) -> None:
-    tracker = Tracker(model, frame_stride=2, precision="fp32")  # the reference path, exactly
-    results = [a for a in tracker.run(frames(list(range(7)))) if a.state is TrackState.TRACKING]
+def _network_chain(model) -> tuple[np.ndarray, np.ndarray]:
+    """(relative poses [3, 4, 4] of frames 0-2-4-6 by the network itself, their chain)."""
     keyframes = frames([0, 2, 4, 6])
     inputs = [torch.from_numpy(prepare_frame(rgb, (SIZE, SIZE)))[None] for rgb, _ in keyframes]
     with torch.inference_mode():
         vectors = [model(a, b)[0].double().numpy() for a, b in itertools.pairwise(inputs)]
-    expected = chain_poses(np.eye(4), vec_to_pose(np.stack(vectors)))[1:]
+    relatives = vec_to_pose(np.stack(vectors))
+    return relatives, chain_poses(np.eye(4), relatives)[1:]
+
+
+def test_poses_chain_the_networks_relative_poses(model) -> None:
+    # fusion off: the paper's raw chain; the reference path, exactly.
+    tracker = Tracker(model, frame_stride=2, precision="fp32", fusion=False)
+    results = [a for a in tracker.run(frames(list(range(7)))) if a.state is TrackState.TRACKING]
+    relatives, expected = _network_chain(model)
     np.testing.assert_allclose(np.stack([r.pose for r in results]), expected, atol=1e-6)
     np.testing.assert_allclose(results[0].relative, expected[0], atol=1e-6)
+    np.testing.assert_allclose(results[1].network_relative, relatives[1], atol=1e-6)
+
+
+def test_fusion_chains_the_fused_motion_and_keeps_the_networks(model) -> None:
+    tracker = Tracker(model, frame_stride=2, precision="fp32")
+    results = [a for a in tracker.run(frames(list(range(7)))) if a.state is TrackState.TRACKING]
+    relatives, expected = _network_chain(model)
+    for answer, network in zip(results, relatives, strict=True):
+        np.testing.assert_allclose(answer.network_relative, network, atol=1e-6)
+        assert answer.fusion is not None
+        np.testing.assert_allclose(motion_to_pose(answer.fusion.motion), answer.relative)
+        assert answer.covariance is not None and np.all(np.linalg.eigvalsh(answer.covariance) > 0)
+    # The first pair: R starts at S (times the image check's inflation), the prior's variance
+    # is S + a^2 P0 + q S with P0 = S.
+    settings, first = tracker.motion_filter.settings, results[0].fusion
+    prior_share = 1.0 + settings.velocity_persistence**2 + settings.velocity_change
+    weight = prior_share / (prior_share + first.image_inflation)
+    np.testing.assert_allclose(first.network_weight, weight)
+    chained = chain_poses(np.eye(4), np.stack([a.relative for a in results]))[1:]
+    np.testing.assert_allclose(np.stack([a.pose for a in results]), chained, atol=1e-9)
+    assert np.abs(np.stack([a.pose for a in results]) - expected).max() > 1e-5
+    # The covariance grows along the chain.
+    traces = [np.trace(a.covariance) for a in results]
+    assert traces == sorted(traces)
 
 
 def test_dropped_frames_between_keyframes_do_not_shift_the_pairing(model) -> None:

@@ -50,7 +50,8 @@ def test_merge_order_defaults_then_checkpoint_then_overrides(model) -> None:
         "pairing_tolerance": "default", "frame_period_ns": "default",
         "reuse_features": "default", "precision": "override", "backend": "default",
         "threads": "default", "dark_level": "default", "bright_level": "default",
-        "min_contrast": "default",
+        "min_contrast": "default", "fusion": "default", "image_check": "default",
+        "consistency_interval": "default", "motion_prior": "default",
     }  # fmt: skip
     line = options.describe()
     for part in (
@@ -211,13 +212,16 @@ def test_node_over_dds_equals_remote_evaluate_with_a_cropped_checkpoint(
         seq = read_sequence(bag)
         assert want_stamps.tolist() == seq.stamps_ns[::2].tolist()  # stride 2: frames 0, 2, ...
 
-        # The same frames tracked whole must give other poses, else the test proves nothing.
-        uncropped = Tracker.from_checkpoint(
-            checkpoint, crop="none", precision="fp32", initial_pose=seq.poses[0]
-        )
-        frames = ((seq.frame(i), stamp) for i, stamp in enumerate(seq.stamps_ns.tolist()))
-        whole = [a.pose for a in uncropped.run(frames) if a.is_estimate]
-        assert np.abs(pose_rows(whole) - pose_rows(want_poses)).max() > 1e-4
+        # The same frames tracked whole must give other network poses, else the test proves
+        # nothing (fusion off: the fused chain shrinks a random network's motion to the prior).
+        def raw_poses(crop: str | None) -> list[np.ndarray]:
+            raw = Tracker.from_checkpoint(
+                checkpoint, crop=crop, precision="fp32", initial_pose=seq.poses[0], fusion=False
+            )
+            frames = ((seq.frame(i), stamp) for i, stamp in enumerate(seq.stamps_ns.tolist()))
+            return [a.pose for a in raw.run(frames) if a.is_estimate]
+
+        assert np.abs(pose_rows(raw_poses("none")) - pose_rows(raw_poses(None))).max() > 1e-4
     finally:
         torch.set_num_threads(threads)
 

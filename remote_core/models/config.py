@@ -85,6 +85,10 @@ class RemoteConfig:
       flow_magnitude_scale: [pixels at input size] magnitude that maps to value tanh(1).
       translation_scale: [metres] per decoder output unit.
       rotation_scale: [radians of log q, i.e. half the rotation angle] per decoder output unit.
+      uncertainty_head: a heteroscedastic head beside the pose: one linear layer on the
+        decoder's pooled features that predicts, per pose component ``[t (m), log q (rad)]``,
+        the log of a Laplace scale b (the per-pair uncertainty; ``PoseNet.predict_uncertain``).
+        Off in stored configs made before it existed.
     """
 
     name: str = "remote"
@@ -102,6 +106,7 @@ class RemoteConfig:
     flow_magnitude_scale: float = 10.0
     translation_scale: float = 0.01
     rotation_scale: float = 0.01
+    uncertainty_head: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "input_size", _check_size(self.input_size))
@@ -126,10 +131,11 @@ class RemoteConfig:
                 raise ConfigError(
                     f"RemoteConfig.{attr}: {getattr(self, attr)!r} is not one of {list(choices)}"
                 )
-        if not isinstance(self.joint_attention, bool):
-            raise ConfigError(
-                f"RemoteConfig.joint_attention: must be true or false, got {self.joint_attention!r}"
-            )
+        for attr in ("joint_attention", "uncertainty_head"):
+            if not isinstance(getattr(self, attr), bool):
+                raise ConfigError(
+                    f"RemoteConfig.{attr}: must be true or false, got {getattr(self, attr)!r}"
+                )
         groups = self.decoder_dwconv_groups
         if groups is not None and (
             not _is_int(groups) or groups < 1 or DECODER_WIDTH % groups != 0

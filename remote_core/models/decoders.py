@@ -87,9 +87,18 @@ class PoseDecoder(nn.Module):
                 if m.bias is not None:
                     nn.init.zeros_(m.bias)
 
+    pooled_channels = DECODER_WIDTH
+
+    def pooled(self, x: Tensor) -> Tensor:
+        """The globally pooled features [B, 768] the linear head reads."""
+        return self.blocks(self.downsample(self.relu(self.squeeze(x)))).mean(dim=(2, 3))
+
+    def head_of(self, pooled: Tensor) -> Tensor:
+        """The raw pose [B, 6] from `pooled` features (``forward = head_of(pooled(x))``)."""
+        return self.head(pooled)
+
     def forward(self, x: Tensor) -> Tensor:
-        x = self.blocks(self.downsample(self.relu(self.squeeze(x))))
-        return self.head(x.mean(dim=(2, 3)))
+        return self.head(self.pooled(x))
 
 
 class Monodepth2PoseDecoder(nn.Module):
@@ -102,6 +111,16 @@ class Monodepth2PoseDecoder(nn.Module):
         self.pose_1 = nn.Conv2d(width, width, 3, 1, 1)
         self.pose_2 = nn.Conv2d(width, POSE_DIM, 1)
         self.relu = nn.ReLU()
+        self.pooled_channels = width
+
+    def pooled(self, x: Tensor) -> Tensor:
+        """The spatial mean [B, 256] of the features the last 1x1 conv reads."""
+        x = self.relu(self.squeeze(x))
+        return self.relu(self.pose_1(self.relu(self.pose_0(x)))).mean(dim=(2, 3))
+
+    def head_of(self, pooled: Tensor) -> Tensor:
+        """The raw pose [B, 6] from `pooled` features (the 1x1 conv commutes with the mean)."""
+        return self.pose_2(pooled[:, :, None, None])[:, :, 0, 0]
 
     def forward(self, x: Tensor) -> Tensor:
         x = self.relu(self.squeeze(x))
@@ -115,6 +134,15 @@ class FCPoseDecoder(nn.Module):
     def __init__(self, in_channels: int):
         super().__init__()
         self.fc = nn.Linear(in_channels, POSE_DIM)
+        self.pooled_channels = in_channels
+
+    def pooled(self, x: Tensor) -> Tensor:
+        """The global mean [B, C] of the fused features."""
+        return x.mean(dim=(2, 3))
+
+    def head_of(self, pooled: Tensor) -> Tensor:
+        """The raw pose [B, 6] from `pooled` features."""
+        return self.fc(pooled)
 
     def forward(self, x: Tensor) -> Tensor:
         return self.fc(x.mean(dim=(2, 3)))

@@ -50,6 +50,20 @@ class FrameCache:
     flow_pyramid: dict[int, Tensor] | None
 
 
+@dataclass(frozen=True)
+class PairOutput:
+    """``PoseNet.predict_detailed``'s answer for a batch of pairs."""
+
+    pose: Tensor
+    """Relative pose prev -> cur [B, 7]."""
+    log_scale: Tensor | None
+    """Laplace log-scales [B, 6] of ``[t (m), log q (rad)]`` (None without the head)."""
+    flow: Tensor | None
+    """Flow prev -> cur [B, 2, H, W], pixels at the input size (None without modality O)."""
+    cache: FrameCache
+    """``cur``'s features, for the next pair."""
+
+
 class PoseNet(nn.Module):
     """Relative pose network built from a ``RemoteConfig`` (module doc)."""
 
@@ -95,6 +109,15 @@ class PoseNet(nn.Module):
         self.fused_channels = fused
         self.pose_decoder = build_decoder(config.pose_decoder, fused, config.decoder_dwconv_groups)
         self.pose_output = PoseOutput(config.translation_scale, config.rotation_scale)
+        self.uncertainty_head = (
+            UncertaintyHead(
+                self.pose_decoder.pooled_channels,
+                config.translation_scale,
+                config.rotation_scale,
+            )
+            if config.uncertainty_head
+            else None
+        )
 
     # -- public API -------------------------------------------------------------------------
 
@@ -148,19 +171,68 @@ class PoseNet(nn.Module):
         self._check_frames(prev, cur)
         return self._predict(prev, cur, prev_cache, cur_cache, None)
 
+    @property
+    def has_uncertainty(self) -> bool:
+        """Whether the network predicts a per-pair uncertainty (config ``uncertainty_head``)."""
+        return self.uncertainty_head is not None
+
+    def forward_uncertain(
+        self, prev: Tensor, cur: Tensor, flow: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """``forward`` and the uncertainty head's Laplace log-scales [B, 6] (``[t (m), log q
+        (rad)]`` components, log of b): ValueError for a network without the head."""
+        self._check_frames(prev, cur)
+        batch = prev.shape[0]
+        both = self._encode(torch.cat([prev, cur], dim=0), with_pyramid=flow is None)
+        prev_cache, cur_cache = _split_cache(both, batch)
+        return self._predict_uncertain(prev, cur, prev_cache, cur_cache, flow)
+
+    def predict_uncertain(
+        self, prev: Tensor, cur: Tensor, prev_cache: FrameCache | None = None
+    ) -> tuple[Tensor, Tensor, FrameCache]:
+        """``predict_pair`` with the Laplace log-scales [B, 6] of ``forward_uncertain``:
+        returns (pose [B, 7], log-scales [B, 6], ``cur``'s cache)."""
+        self._check_frames(prev, cur)
+        if prev_cache is None:
+            prev_cache = self._encode(prev, with_pyramid=True)
+        cur_cache = self._encode(cur, with_pyramid=True)
+        pose, log_scale = self._predict_uncertain(prev, cur, prev_cache, cur_cache, None)
+        return pose, log_scale, cur_cache
+
+    def predict_detailed(
+        self, prev: Tensor, cur: Tensor, prev_cache: FrameCache | None = None
+    ) -> PairOutput:
+        """``predict_pair`` with what else the pair gives: the uncertainty head's log-scales
+        (None without the head) and the optical flow the network computed (None without the
+        flow modality), for the tracker's fusion and label-free checks."""
+        self._check_frames(prev, cur)
+        if prev_cache is None:
+            prev_cache = self._encode(prev, with_pyramid=True)
+        cur_cache = self._encode(cur, with_pyramid=True)
+        return self._predict_detailed(prev, cur, prev_cache, cur_cache, None)
+
+    def pair_head_detailed(
+        self, prev: Tensor, cur: Tensor, prev_cache: FrameCache, cur_cache: FrameCache
+    ) -> PairOutput:
+        """`pair_head` with `predict_detailed`'s uncertainty and flow."""
+        self._check_frames(prev, cur)
+        return self._predict_detailed(prev, cur, prev_cache, cur_cache, None)
+
     def module_parameter_counts(self) -> dict[str, int]:
         """Parameters of each part in ``MODULE_NAMES`` (0 for an absent part)."""
         counts = {
             name: sum(p.numel() for p in getattr(self, name).parameters())
             if getattr(self, name) is not None
             else 0
-            for name in MODULE_NAMES
+            for name in (*MODULE_NAMES, "uncertainty_head")
         }
         total = sum(p.numel() for p in self.parameters())
         if sum(counts.values()) != total:
             raise RuntimeError(
                 f"PoseNet: parameters outside {MODULE_NAMES}: {total - sum(counts.values())}"
             )
+        if self.uncertainty_head is None:
+            del counts["uncertainty_head"]
         return counts
 
     # -- internals --------------------------------------------------------------------------
@@ -233,6 +305,50 @@ class PoseNet(nn.Module):
         cur_cache: FrameCache,
         flow: Tensor | None,
     ) -> Tensor:
+        fused, _flow = self._fuse(prev, cur, prev_cache, cur_cache, flow)
+        return self.pose_output(self.pose_decoder(fused))
+
+    def _predict_uncertain(
+        self,
+        prev: Tensor,
+        cur: Tensor,
+        prev_cache: FrameCache,
+        cur_cache: FrameCache,
+        flow: Tensor | None,
+    ) -> tuple[Tensor, Tensor]:
+        if self.uncertainty_head is None:
+            raise ValueError(
+                f"PoseNet: config {self.config.name!r} has no uncertainty head "
+                "(uncertainty_head: false)"
+            )
+        detail = self._predict_detailed(prev, cur, prev_cache, cur_cache, flow)
+        assert detail.log_scale is not None
+        return detail.pose, detail.log_scale
+
+    def _predict_detailed(
+        self,
+        prev: Tensor,
+        cur: Tensor,
+        prev_cache: FrameCache,
+        cur_cache: FrameCache,
+        flow: Tensor | None,
+    ) -> PairOutput:
+        fused, used_flow = self._fuse(prev, cur, prev_cache, cur_cache, flow)
+        pooled = self.pose_decoder.pooled(fused)
+        pose = self.pose_output(self.pose_decoder.head_of(pooled))
+        log_scale = None if self.uncertainty_head is None else self.uncertainty_head(pooled)
+        return PairOutput(pose, log_scale, used_flow, cur_cache)
+
+    def _fuse(
+        self,
+        prev: Tensor,
+        cur: Tensor,
+        prev_cache: FrameCache,
+        cur_cache: FrameCache,
+        flow: Tensor | None,
+    ) -> tuple[Tensor, Tensor | None]:
+        """The fused features [B, C, h, w] of a pair and the flow [B, 2, H, W] (pixels) the
+        O modality used (None without it)."""
         modalities = self.config.modalities
         features: list[Tensor] = []
         # Each modality's parts exist by construction (__init__, _encode) when it is configured.
@@ -248,7 +364,30 @@ class PoseNet(nn.Module):
             pair = torch.cat([self._normalise(prev), self._normalise(cur)], dim=1)
             features.append(self.joint_extractor(pair))
         fused = torch.cat(features, dim=1) if len(features) > 1 else features[0]
-        return self.pose_output(self.pose_decoder(fused))
+        return fused, flow if "O" in modalities else None
+
+
+class UncertaintyHead(nn.Module):
+    """Per-pair uncertainty: pooled decoder features [B, C] -> Laplace log-scales [B, 6].
+
+    ``log b = linear(features) + log(output scale)`` per component, the output scale being the
+    config's ``translation_scale`` (m) for t and ``rotation_scale`` (rad of log q) for the
+    rotation, so a zero output is an uncertainty of one output unit. Trained with
+    ``remote_core.losses.LaplaceNLL``; the standard deviation of a component is ``sqrt(2) b``.
+    """
+
+    offset: Tensor
+
+    def __init__(self, in_channels: int, translation_scale: float, rotation_scale: float):
+        super().__init__()
+        self.linear = nn.Linear(in_channels, 6)
+        nn.init.zeros_(self.linear.weight)
+        nn.init.zeros_(self.linear.bias)
+        scales = torch.tensor(3 * [translation_scale] + 3 * [rotation_scale])
+        self.register_buffer("offset", scales.log(), persistent=False)
+
+    def forward(self, pooled: Tensor) -> Tensor:
+        return self.linear(pooled) + self.offset
 
 
 def _split_cache(cache: FrameCache, batch: int) -> tuple[FrameCache, FrameCache]:

@@ -1,0 +1,255 @@
+"""Fusion of each pair's network motion with a motion prior: the chain's floor is its prior.
+
+A small per-component filter over the pair motion ``m`` (6-vector: translation m, rotation
+vector rad; `remote_core.motion_prior.pose_to_motion`), three levels:
+
+* a velocity ``v`` (the motion per pair the camera keeps up, "constant velocity") follows a
+  random walk that reverts to an anchor: ``v_t = a v_{t-1} + (1 - a) mu + eta``,
+  ``eta ~ N(0, Q)``; the anchor ``mu`` is the checkpoint's training motion prior (its mean
+  per-pair motion, scaled to the pair's span), or zero motion without one;
+* the pair's own motion ``m_t = v_t + w``, ``w ~ N(0, S)``: the pair-to-pair jitter, S from the
+  training prior's spread (or `FusionSettings.default_jitter_std` without one);
+* the network's measurement ``z_t = m_t + e``, ``e ~ N(0, R_t)`` with ``R_t`` the network's
+  per-pair variance (``2 b^2`` of its Laplace head) times the label-free image check's
+  inflation (`image_inflation`: the prediction does not explain the measured flow), and at
+  least what the innovations say: their mean square over recent pairs (an exponential window
+  of `FusionSettings.innovation_window` pairs) less the prior's variance. So a head that
+  claims more confidence than its misses of the prior allow is overruled within a few tens of
+  pairs (a network that is noise on the user's video gets the noise's variance). Without a
+  head, ``R_t`` is that online estimate alone (at least 0.05 S), starting at S.
+
+Per pair, with ``P`` the velocity variance after the prediction step and ``C = P + S``:
+the fused motion is ``v + C / (C + R) (z - v)`` with variance ``C R / (C + R)``; the velocity
+is updated with gain ``P / (C + R)``. So an uninformative network (R >> C) yields the prior
+(constant velocity, variance C) and a confident, consistent one (R << C) its own motion. All
+variances are diagonal (components independent), which keeps the algebra per component.
+
+The fused variances are the relative pose's covariance; the tracker accumulates them along the
+chain for the published pose covariance (`accumulate_covariance`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from remote_core.motion_prior import MotionPrior
+
+# The head predicts b for log q (half the angle); the rotation vector is twice log q.
+_LOG_Q_TO_ROTATION_VECTOR = 2.0
+
+
+@dataclass(frozen=True)
+class FusionSettings:
+    """Constants of the filter (module docstring); the defaults are the tracker's."""
+
+    velocity_persistence: float = 0.95
+    """``a``: how much of the velocity carries to the next pair (1: never reverts to mu)."""
+    velocity_change: float = 0.1
+    """Q as a fraction of S: how fast the velocity may change per pair."""
+    default_jitter_std: tuple[float, ...] = (1e-3, 1e-3, 1e-3, 5e-3, 5e-3, 5e-3)
+    """S's standard deviations (m, rad per pair of the reference stride) without a training
+    prior: NOTES §6's hand-held nasal endoscope moves about 0.7 mm and 0.2 deg per k = 4 pair."""
+    innovation_window: int = 20
+    """Pairs over which the innovations' mean square is taken (an exponential window)."""
+    max_inflation: float = 1e4
+    """Upper bound of the image check's inflation of R."""
+    image_ratio_good: float = 0.5
+    """Image-check ratio up to which the prediction is taken as explaining the flow."""
+    image_inflation_power: float = 4.0
+    """R grows as ``(ratio / image_ratio_good) ** power`` above that."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.velocity_persistence <= 1.0:
+            raise ValueError(
+                f"velocity_persistence must be in [0, 1], got {self.velocity_persistence}"
+            )
+        if self.velocity_change < 0 or self.innovation_window < 1 or self.max_inflation < 1:
+            raise ValueError("velocity_change >= 0, innovation_window >= 1, max_inflation >= 1")
+        if len(self.default_jitter_std) != 6 or min(self.default_jitter_std) <= 0:
+            raise ValueError(
+                f"default_jitter_std: 6 positive numbers, got {self.default_jitter_std}"
+            )
+
+
+def network_variance(log_scale: ArrayLike) -> NDArray[np.float64]:
+    """Per-component variance [6] of the motion (translation m^2, rotation vector rad^2) from
+    the head's Laplace log-scales [6] (translation m, log q rad): ``2 b^2``, the rotation's
+    times 4 (the rotation vector is twice log q)."""
+    b = np.exp(np.asarray(log_scale, dtype=np.float64))
+    b = b * np.array([1.0, 1.0, 1.0, *(3 * [_LOG_Q_TO_ROTATION_VECTOR])])
+    return 2.0 * b * b
+
+
+def image_inflation(ratio: float, settings: FusionSettings) -> float:
+    """Factor on the network's variance from the image check's ratio (1 where the prediction
+    explains the flow, or the ratio is unknown: NaN)."""
+    if not math.isfinite(ratio) or ratio <= settings.image_ratio_good:
+        return 1.0
+    factor = (ratio / settings.image_ratio_good) ** settings.image_inflation_power
+    return float(min(factor, settings.max_inflation))
+
+
+@dataclass(frozen=True)
+class FusedMotion:
+    """What the filter made of one pair (all [6]: translation m, rotation vector rad)."""
+
+    motion: NDArray[np.float64]
+    """The fused pair motion."""
+    variance: NDArray[np.float64]
+    """Its per-component variance."""
+    prior_motion: NDArray[np.float64]
+    """The prior's motion for this pair (constant velocity)."""
+    prior_variance: NDArray[np.float64]
+    """The prior's variance (C = P + S)."""
+    network_motion: NDArray[np.float64]
+    """The network's motion."""
+    network_variance: NDArray[np.float64]
+    """The variance the filter gave the network (R, after inflations)."""
+    network_weight: NDArray[np.float64]
+    """C / (C + R) per component: 1 is the network's motion, 0 the prior's."""
+    image_inflation: float
+    """The image check's factor on the network's variance."""
+    innovation_inflation: float
+    """How much the innovations raised R over the head's (times the image factor), the
+    largest component's; 1 without a head."""
+
+
+@dataclass
+class MotionFilter:
+    """The filter of the module docstring; one per tracker, reset with it."""
+
+    training_prior: MotionPrior | None = None
+    reference_stride: int = 4
+    """The stride (frame periods) the state and S refer to without a training prior (with one:
+    its stride)."""
+    settings: FusionSettings = field(default_factory=FusionSettings)
+    _velocity: NDArray[np.float64] = field(init=False, repr=False)
+    _velocity_var: NDArray[np.float64] = field(init=False, repr=False)
+    _innovation_power: NDArray[np.float64] = field(init=False, repr=False)
+    pairs: int = field(init=False, default=0)
+
+    def __post_init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the past: the velocity back to the anchor (training prior or zero motion)."""
+        self._velocity = self.anchor(self._reference_stride())
+        self._velocity_var = self.jitter(self._reference_stride()).copy()
+        self._innovation_power = np.zeros(6)
+        self.pairs = 0
+
+    def _reference_stride(self) -> float:
+        if self.training_prior is not None:
+            return float(self.training_prior.stride)
+        return float(self.reference_stride)
+
+    def anchor(self, span: float) -> NDArray[np.float64]:
+        """mu for a pair of ``span`` frame periods: the training prior's mean scaled to it, or
+        zero motion."""
+        if self.training_prior is None:
+            return np.zeros(6)
+        return self.training_prior.mean * (span / self.training_prior.stride)
+
+    def jitter(self, span: float) -> NDArray[np.float64]:
+        """S [6] for a pair of ``span`` frame periods (spread scaled with the span)."""
+        if self.training_prior is None:
+            std = np.asarray(self.settings.default_jitter_std)
+        else:
+            std = np.maximum(self.training_prior.std, 1e-9)
+        return np.square(std * (span / self._reference_stride()))
+
+    def predict(self, span: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The prior for the next pair of ``span`` frame periods: (motion [6], variance C [6]).
+        Does not change the state."""
+        velocity, velocity_var = self._predicted_velocity(span)
+        return velocity, velocity_var + self.jitter(span)
+
+    def _predicted_velocity(self, span: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        a = self.settings.velocity_persistence
+        stride = self._reference_stride()
+        # The state is per reference stride; a pair of another span scales it.
+        scale = span / stride
+        velocity = a * self._velocity + (1.0 - a) * self.anchor(stride)
+        variance = a * a * self._velocity_var + self.settings.velocity_change * self.jitter(stride)
+        return velocity * scale, variance * scale * scale
+
+    def update(
+        self,
+        network_motion: ArrayLike,
+        network_variance: ArrayLike | None,
+        span: float,
+        image_ratio: float = math.nan,
+    ) -> FusedMotion:
+        """Fuse one pair: the network's motion [6] with its variance [6] (None: no head, the
+        variance is estimated online), over ``span`` frame periods, with the image check's
+        ``image_ratio`` (NaN: not run). Returns the fused motion; advances the state."""
+        z = np.asarray(network_motion, dtype=np.float64)
+        if z.shape != (6,) or not np.all(np.isfinite(z)):
+            raise ValueError(f"network_motion: expected 6 finite numbers, got {z.tolist()}")
+        prior, velocity_var = self._predicted_velocity(span)
+        jitter = self.jitter(span)
+        spread = velocity_var + jitter
+        innovation = z - prior
+        image = image_inflation(image_ratio, self.settings)
+        if network_variance is None:
+            base = None
+        else:
+            base = np.asarray(network_variance, dtype=np.float64)
+            if base.shape != (6,) or not np.all(np.isfinite(base)) or np.any(base <= 0):
+                raise ValueError(f"network_variance: expected 6 positive numbers, got {base}")
+        claimed = jitter if base is None else base
+        if self.pairs == 0:
+            # Before any evidence the network is taken at its word (without a head: R = S).
+            self._innovation_power = spread + claimed
+        alpha = 1.0 / self.settings.innovation_window
+        self._innovation_power = (1 - alpha) * self._innovation_power + alpha * innovation**2
+        # What the innovations say the network's variance is: their power less the prior's.
+        observed = self._innovation_power - spread
+        if base is None:
+            r = np.maximum(observed, 0.05 * jitter) * image
+            innovation_factor = 1.0
+        else:
+            r = np.maximum(base * image, observed)
+            innovation_factor = float(np.max(r / (base * image)))
+        weight = spread / (spread + r)
+        motion = prior + weight * innovation
+        variance = spread * r / (spread + r)
+        gain = velocity_var / (spread + r)
+        stride_scale = self._reference_stride() / span
+        self._velocity = (prior + gain * innovation) * stride_scale
+        self._velocity_var = (1.0 - gain) * velocity_var * stride_scale**2
+        self.pairs += 1
+        return FusedMotion(
+            motion=motion,
+            variance=variance,
+            prior_motion=prior,
+            prior_variance=spread,
+            network_motion=z,
+            network_variance=r,
+            network_weight=weight,
+            image_inflation=image,
+            innovation_inflation=innovation_factor,
+        )
+
+
+def accumulate_covariance(
+    covariance: ArrayLike, relative: ArrayLike, variance: ArrayLike
+) -> NDArray[np.float64]:
+    """The pose covariance [6, 6] after chaining one relative pose: the previous pose's
+    ``covariance`` (in its own body frame, [t, rotation vector]) carried through ``relative``
+    [4, 4] (the adjoint of its inverse) plus the pair's diagonal ``variance`` [6]."""
+    T = np.asarray(relative, dtype=np.float64)
+    R, t = T[:3, :3], T[:3, 3]
+    # Body-frame perturbations: Ad(inv(T)) maps the previous frame's to the new frame's.
+    Rt = R.T
+    skew = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+    adjoint = np.zeros((6, 6))
+    adjoint[:3, :3] = Rt
+    adjoint[:3, 3:] = -Rt @ skew
+    adjoint[3:, 3:] = Rt
+    carried = adjoint @ np.asarray(covariance, dtype=np.float64) @ adjoint.T
+    return carried + np.diag(np.asarray(variance, dtype=np.float64))

@@ -1,0 +1,143 @@
+"""The fusion filter's algebra (remote_core.fusion): fast, no network."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from remote_core.fusion import (
+    FusionSettings,
+    MotionFilter,
+    accumulate_covariance,
+    image_inflation,
+    network_variance,
+)
+from remote_core.motion_prior import MotionPrior, motion_to_pose, pose_to_motion
+
+PRIOR = MotionPrior((0.0, 0.0, 6e-4), (0.0, 1e-3, 0.0), (1e-4,) * 3, (1e-3,) * 3, 4, 100)
+
+
+def _filter(**settings) -> MotionFilter:
+    return MotionFilter(PRIOR, settings=FusionSettings(**settings))
+
+
+def test_the_first_pair_is_the_inverse_variance_mean_of_prior_and_network() -> None:
+    motion_filter = _filter()
+    prior, spread = motion_filter.predict(4.0)
+    np.testing.assert_allclose(prior, PRIOR.mean)  # the anchor, before any pair
+    z = PRIOR.mean + np.array([2e-4, 0, 0, 0, 0, 1e-3])
+    r = np.full(6, 1e-8)
+    fused = motion_filter.update(z, r, 4.0)
+    # The innovations raise R where the miss exceeds what prior and head allow.
+    expected_r = np.maximum(r, (19 * (spread + r) + (z - prior) ** 2) / 20 - spread)
+    np.testing.assert_allclose(fused.network_variance, expected_r)
+    r = expected_r
+    expected = (prior / spread + z / r) / (1 / spread + 1 / r)
+    np.testing.assert_allclose(fused.motion, expected)
+    np.testing.assert_allclose(fused.variance, 1 / (1 / spread + 1 / r))
+    np.testing.assert_allclose(fused.network_weight, spread / (spread + r))
+
+
+def test_an_uninformative_network_yields_the_prior() -> None:
+    motion_filter = _filter()
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        noise = rng.normal(0.0, 1.0, 6)  # metres and radians: nonsense
+        fused = motion_filter.update(PRIOR.mean + noise, np.full(6, 1e6), 4.0)
+    np.testing.assert_allclose(fused.motion, PRIOR.mean, atol=1e-5)
+    assert np.all(fused.network_weight < 1e-6)
+
+
+def test_a_confident_network_wins() -> None:
+    motion_filter = _filter()
+    z = PRIOR.mean + PRIOR.std * np.array([1, -1, 1, 1, -1, 0])  # within the prior's spread
+    fused = motion_filter.update(z, np.full(6, 1e-14), 4.0)
+    np.testing.assert_allclose(fused.motion, z, atol=1e-9)
+
+
+def test_an_overconfident_network_is_inflated_by_its_innovations() -> None:
+    """The head claims 1e-10 m^2 but misses the prior by 1 cm every pair: the innovation test
+    grows R until the prior carries the chain."""
+    motion_filter = _filter()
+    rng = np.random.default_rng(1)
+    weights = []
+    for _ in range(40):
+        z = PRIOR.mean + rng.normal(0.0, 1e-2, 6)
+        weights.append(motion_filter.update(z, np.full(6, 1e-10), 4.0).network_weight.max())
+    assert weights[0] > 0.5 and max(weights[-5:]) < 0.05
+
+
+def test_without_a_head_the_noise_is_estimated_online() -> None:
+    good, bad = _filter(), _filter()
+    rng = np.random.default_rng(2)
+    for _ in range(40):
+        truth = PRIOR.mean + rng.normal(0.0, 1.0, 6) * PRIOR.std
+        fused_good = good.update(truth + rng.normal(0, 1e-7, 6), None, 4.0)
+        fused_bad = bad.update(truth + rng.normal(0, 1e-1, 6), None, 4.0)
+    assert fused_good.network_weight.min() > 0.6
+    assert fused_bad.network_weight.max() < 0.01
+
+
+def test_constant_velocity_is_learned_from_the_past() -> None:
+    motion_filter = _filter(velocity_persistence=1.0)
+    velocity = np.array([1e-3, 0, 5e-4, 0, 2e-3, 0])
+    for _ in range(50):
+        motion_filter.update(velocity, np.full(6, 1e-12), 4.0)
+    # The velocity is learned through the pair-to-pair jitter S: to 1 % after 50 pairs.
+    prior, _spread = motion_filter.predict(4.0)
+    np.testing.assert_allclose(prior, velocity, rtol=0.01, atol=1e-9)
+    # half the span, half the motion
+    np.testing.assert_allclose(motion_filter.predict(2.0)[0], prior / 2, atol=1e-12)
+    motion_filter.reset()
+    np.testing.assert_allclose(motion_filter.predict(4.0)[0], PRIOR.mean)
+
+
+def test_zero_motion_is_the_anchor_without_a_training_prior() -> None:
+    motion_filter = MotionFilter(None, reference_stride=4)
+    np.testing.assert_array_equal(motion_filter.predict(4.0)[0], np.zeros(6))
+    std = np.sqrt(motion_filter.jitter(4.0))
+    np.testing.assert_allclose(std, FusionSettings().default_jitter_std)
+
+
+def test_image_inflation_and_network_variance() -> None:
+    settings = FusionSettings(image_ratio_good=0.5, image_inflation_power=4.0)
+    assert image_inflation(0.3, settings) == 1.0
+    assert image_inflation(math.nan, settings) == 1.0
+    assert image_inflation(1.0, settings) == pytest.approx(16.0)
+    assert image_inflation(100.0, settings) == settings.max_inflation
+    # Laplace b -> variance 2 b^2; log q's b doubles for the rotation vector.
+    variance = network_variance(np.log([1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3]))
+    np.testing.assert_allclose(variance, [2e-6] * 3 + [8e-6] * 3)
+
+
+def test_bad_input_is_refused_by_name() -> None:
+    motion_filter = _filter()
+    with pytest.raises(ValueError, match="network_motion"):
+        motion_filter.update(np.full(6, np.nan), None, 4.0)
+    with pytest.raises(ValueError, match="network_variance"):
+        motion_filter.update(np.zeros(6), np.zeros(6), 4.0)
+    with pytest.raises(ValueError, match="velocity_persistence"):
+        FusionSettings(velocity_persistence=2.0)
+
+
+def test_covariance_follows_the_chain_like_sampled_poses() -> None:
+    """Monte Carlo: perturb each pair with its variance, chain, and compare the spread of the
+    end pose (as a body-frame perturbation) with the accumulated covariance."""
+    rng = np.random.default_rng(3)
+    pairs = [np.array([0.01, 0.0, 0.02, 0.0, 0.1, 0.05]) for _ in range(4)]
+    variance = np.array([1e-6, 4e-6, 1e-6, 1e-4, 4e-4, 1e-4])
+    covariance = np.zeros((6, 6))
+    nominal = np.eye(4)
+    for motion in pairs:
+        relative = motion_to_pose(motion)
+        covariance = accumulate_covariance(covariance, relative, variance)
+        nominal = nominal @ relative
+    count = 3000
+    pose = np.broadcast_to(np.eye(4), (count, 4, 4))
+    for motion in pairs:
+        noise = rng.normal(0.0, np.sqrt(variance), (count, 6))
+        pose = pose @ motion_to_pose(motion) @ motion_to_pose(noise)
+    sampled = np.cov(pose_to_motion(np.linalg.inv(nominal) @ pose).T)
+    np.testing.assert_allclose(np.diag(sampled), np.diag(covariance), rtol=0.15)
