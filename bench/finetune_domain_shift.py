@@ -11,8 +11,9 @@ a rotation of 140 deg and a lever of about 15 cm, plus the tracker's noise (0.1 
 position, 0.1 mm / 15 cm on the orientation). Two sequences (seeds FIT and TEST): ``remote
 finetune`` runs on FIT's bag; the checkpoint then tracks TEST, whose labels it converts with the
 X it stores, and ATE / RTE / ROT are compared with "no motion" and "constant velocity" (the
-checkpoint's ``motion_prior``, fitted on FIT) on the same frames. The shipped file on TEST with
-the true X is the reference. Writes OUT_DIR/domain_shift.json and prints it.
+checkpoint's ``motion_prior``, fitted on FIT) on the same frames, for the network alone and for
+the tracker's default chain fused with that prior. The shipped file on TEST with the true X (the
+network alone) is the reference. Writes OUT_DIR/domain_shift.json and prints it.
 """
 
 from __future__ import annotations
@@ -104,10 +105,13 @@ def marker_labels(seq: InMemorySequence, X: np.ndarray, seed: int) -> LabelledSp
     return LabelledSpan(seq, 0, len(seq), tool, seq.valid, seq.name)
 
 
-def score(checkpoint: str, labelled: LabelledSpan, X: np.ndarray, prior: MotionPrior) -> dict:
-    """Track ``labelled`` (tool poses) with ``checkpoint``, scored in camera poses tool @ X."""
+def score(
+    checkpoint: str, labelled: LabelledSpan, X: np.ndarray, prior: MotionPrior, fusion: bool
+) -> dict:
+    """Track ``labelled`` (tool poses) with ``checkpoint`` (its tracker fused with its motion
+    prior, or the network alone), scored in camera poses tool @ X."""
     cameras = LabelledSpan(labelled, 0, len(labelled), labelled.poses @ X, labelled.valid, "cam")
-    loaded = load_tracker(checkpoint)
+    loaded = load_tracker(checkpoint, fusion=fusion)
     return prior_comparison(track_sequence(loaded.tracker, cameras), prior)
 
 
@@ -163,8 +167,9 @@ def main(argv: list[str] | None = None) -> int:
         "calibration": metadata["finetune"]["calibration"],
         "epochs": metadata["finetune"]["epochs_completed"],
         "best_epoch": metadata["finetune"]["best_epoch"],
-        "finetuned_on_test": score(str(checkpoint), test, X_fit, prior),
-        "shipped_on_test_true_X": score(args.base, test, X, prior),
+        "finetuned_on_test": score(str(checkpoint), test, X_fit, prior, fusion=False),
+        "finetuned_on_test_fused": score(str(checkpoint), test, X_fit, prior, fusion=True),
+        "shipped_on_test_true_X": score(args.base, test, X, prior, fusion=False),
     }
     text = json.dumps(result, indent=1, default=float)
     (args.out / "domain_shift.json").write_text(text + "\n")

@@ -24,8 +24,9 @@ from numpy.typing import ArrayLike, NDArray
 from torch import nn
 
 from remote_core.data.sequence import Sequence
-from remote_core.evaluate import Trajectory, held_still, track_sequence
-from remote_core.handeye import HandEyeCalibration, HandEyeError, solve_hand_eye, span_pairs
+from remote_core.data.tool_frame import label_poses
+from remote_core.evaluate import Trajectory, held_still
+from remote_core.handeye import HandEyeCalibration, HandEyeError
 from remote_core.motion_prior import MotionPrior, motion_to_pose
 from remote_core.tracker import Tracker
 
@@ -73,14 +74,16 @@ def camera_poses(tool_poses: ArrayLike, camera_to_tool: ArrayLike) -> NDArray[np
 def split_recording(
     seq: Any, camera_to_tool: ArrayLike, val_fraction: float, frame_stride: int
 ) -> tuple[LabelledSpan, LabelledSpan]:
-    """(training head, validation tail) of ``seq`` in camera poses: the tail is the last
+    """(training head, validation tail) of ``seq`` in camera poses T_world_tool @ X, the labels
+    being ``remote_core.data.tool_frame.label_poses(seq)`` (a converted bag's own X is taken
+    out first): the tail is the last
     ``val_fraction`` of the frames. ValueError naming the recording when either part has fewer
     than two valid poses ``frame_stride`` apart (nothing to train or to score)."""
     if not 0.0 < val_fraction < 1.0:
         raise ValueError(f"validation fraction must be in (0, 1), got {val_fraction}")
     count = len(seq)
     split = math.floor(count * (1.0 - val_fraction))
-    poses = camera_poses(seq.poses, camera_to_tool)
+    poses = camera_poses(label_poses(seq), camera_to_tool)
     valid = np.asarray(seq.valid, dtype=bool)
     parts = []
     for label, start, stop in (("train", 0, split), ("val", split, count)):
@@ -102,25 +105,24 @@ def split_recording(
 
 def calibrate_camera_to_tool(
     tracker: Tracker, seq: Any, source: str, spans: Iterable[int] = HAND_EYE_SPANS
-) -> tuple[HandEyeCalibration, Trajectory]:
-    """Hand-eye X = T_tool_cam from ``seq``'s labels (its poses are T_world_tool) and the
-    relative motions ``tracker`` predicts on its frames, over keyframe ``spans``. Returns the
-    calibration and the tracked trajectory. When the solver's default limit refuses, it tries
-    again at ``RELAXED_ROTATION_STD_DEG`` (the result's ``rotation_std_deg`` says how well X is
-    known); raises ``remote_core.handeye.HandEyeError`` with the reason when even that fails."""
-    trajectory = track_sequence(tracker, seq)
-    A, B, independent = span_pairs(trajectory.ground_truth, trajectory.estimate, tuple(spans))
+) -> HandEyeCalibration:
+    """Hand-eye X = T_tool_cam from ``seq``'s labels and the relative motions ``tracker``
+    predicts on its frames over keyframe ``spans`` (``remote_core.calibrate.calibrate_sequence``,
+    what `remote calibrate` runs). When the solver's default limit refuses, it tries again at
+    ``RELAXED_ROTATION_STD_DEG`` (the result's ``rotation_std_deg`` says how well X is known);
+    raises ``remote_core.handeye.HandEyeError`` with the reason when even that fails."""
+    from remote_core.calibrate import calibrate_sequence
+
     try:
-        calibration = solve_hand_eye(A, B, source=source, independent_fraction=independent)
+        return calibrate_sequence(seq, tracker, spans=tuple(spans), source=source)
     except HandEyeError:
-        calibration = solve_hand_eye(
-            A,
-            B,
+        return calibrate_sequence(
+            seq,
+            tracker,
+            spans=tuple(spans),
             source=source,
-            independent_fraction=independent,
             max_rotation_std_deg=RELAXED_ROTATION_STD_DEG,
         )
-    return calibration, trajectory
 
 
 def freeze_for_finetune(model: nn.Module) -> list[nn.Module]:

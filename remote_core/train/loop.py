@@ -203,8 +203,12 @@ class Trainer:
         resume_state: dict[str, Any] | None = None,
         frozen: Sequence[nn.Module] = (),
         code_provenance: dict[str, Any] | None = None,
+        validation_options: Mapping[str, Any] | None = None,
     ) -> None:
+        """``validation_options``: TrackerOptions fields for the validation tracker on top of
+        the training stride and crop (e.g. ``{"fusion": False}`` to score the network alone)."""
         self.config = config
+        self.validation_options = dict(validation_options or {})
         self.ctx = ctx or DistContext()
         if config.batch_size % self.ctx.world_size:
             raise ValueError(
@@ -376,7 +380,11 @@ class Trainer:
         model.eval()
         try:
             summary = evaluate_sequences(
-                model, self.val_sequences, self.criterion, metadata=self._tracking_metadata()
+                model,
+                self.val_sequences,
+                self.criterion,
+                metadata=self._tracking_metadata(),
+                **self.validation_options,
             )
         finally:
             model.train(was_training)

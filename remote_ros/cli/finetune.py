@@ -36,6 +36,9 @@ from remote_ros.cli import UserError
 from remote_ros.cli._sources import open_sources
 
 DEFAULT_TIME_LIMIT_MIN = 10.0
+RAW_NETWORK = {"fusion": False}
+"""Validation scores the network's own chain, not the chain fused with a motion prior (the
+tracker's default), so that epochs are chosen by what the network learnt."""
 FINAL_RESERVE = 3.0
 """Validation passes kept back from the training budget: the final scoring and writing."""
 
@@ -125,6 +128,7 @@ def _camera_to_tool(args: argparse.Namespace, tracker: Any, seq: Any, base: Path
     """(X, the calibration record for the metadata) from --calibration or the hand-eye."""
     import numpy as np
 
+    from remote_core.data.tool_frame import sequence_camera_to_tool
     from remote_core.handeye import HandEyeError, load_calibration
     from remote_core.handeye.solve import MAX_ROTATION_STD_DEG
     from remote_core.train.finetune import calibrate_camera_to_tool, calibration_record
@@ -136,8 +140,14 @@ def _camera_to_tool(args: argparse.Namespace, tracker: Any, seq: Any, base: Path
             raise UserError(str(exc)) from exc
         source = f"file:{args.calibration}"
         return calibration.camera_to_tool, calibration_record(calibration, source)
+    own = sequence_camera_to_tool(seq)
+    if own is not None:
+        _say(f"camera_to_tool from {args.labelled}'s metadata (no hand-eye)")
+        return own, calibration_record(None, f"bag metadata:{args.labelled}") | {
+            "camera_to_tool": own.tolist()
+        }
     try:
-        calibration, _trajectory = calibrate_camera_to_tool(tracker, seq, f"tracker:{base}")
+        calibration = calibrate_camera_to_tool(tracker, seq, f"tracker:{base}")
     except HandEyeError as exc:
         _say(f"warning: {exc}; going on with X = identity (the labels' frame is learnt)")
         return np.eye(4), calibration_record(None, f"identity: hand-eye refused: {exc}")
@@ -205,7 +215,7 @@ def run(args: argparse.Namespace) -> int:
 
     def validate(net: torch.nn.Module) -> dict[str, Any]:
         net.eval()
-        tracker = TrackerOptions.resolve(tracking, {}, model=net).build(net)
+        tracker = TrackerOptions.resolve(tracking, RAW_NETWORK, model=net).build(net)
         trajectory = track_sequence(tracker, val_part)
         return prior_comparison(trajectory, prior)
 
@@ -277,6 +287,7 @@ def run(args: argparse.Namespace) -> int:
         metadata=metadata,
         frozen=frozen,
         code_provenance=code,
+        validation_options=RAW_NETWORK,
     )
     try:
         result = trainer.fit()
