@@ -33,7 +33,7 @@ import torch
 from remote_core.evaluate import no_motion, track_sequence
 from remote_core.metrics import compute_errors, summarize
 from remote_core.models import build_model, get_config
-from remote_core.tracker import Tracker
+from remote_core.tracker_options import TrackerOptions
 from remote_core.train.augment import ColorJitter
 from remote_core.train.loop import TrainConfig, Trainer
 from remote_core.train.pairs import PairDataset
@@ -251,7 +251,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     for name in wanted:
         model, wall = train_one(name, train_set, args, out)
-        trajectories = [track_sequence(Tracker(model, frame_stride=4), seq) for seq in test]
+        # The node's tracker: TrackerOptions as every tool builds it (no checkpoint metadata
+        # here; the paper's k = 4 given explicitly).
+        tracker = TrackerOptions.resolve(None, {"frame_stride": 4}, model=model).build(model)
+        trajectories = [track_sequence(tracker, seq) for seq in test]
         results[name] = pooled_metrics(trajectories)
         walls[name] = wall
         print(

@@ -216,11 +216,6 @@ def invert_pose(T: ArrayLike) -> Array:
     return make_pose(Rt, -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3]))
 
 
-def compose_poses(T_a: ArrayLike, T_b: ArrayLike) -> Array:
-    """Composition ``T_a @ T_b`` [..., 4, 4] (apply ``T_b`` in ``T_a``'s frame)."""
-    return _as_array(T_a, (4, 4), "T_a") @ _as_array(T_b, (4, 4), "T_b")
-
-
 def relative_pose(T_a: ArrayLike, T_b: ArrayLike) -> Array:
     """Relative pose [..., 4, 4] from ``a`` to ``b``: ``inv(T_a) @ T_b``."""
     return invert_pose(T_a) @ _as_array(T_b, (4, 4), "T_b")

@@ -56,7 +56,6 @@ import math
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -240,38 +239,6 @@ class Tracker:
         )
         self.reset()
 
-    @classmethod
-    def from_checkpoint(
-        cls,
-        path: str | Path,
-        *,
-        device: str | torch.device = "cpu",
-        initial_pose: ArrayLike | None = None,
-        frame_check: FrameCheck | None = None,
-        **options: Any,
-    ) -> Tracker:
-        """A tracker around the model in checkpoint ``path`` (loaded with weights_only=True),
-        with the checkpoint's preprocessing (its metadata ``frame_stride`` and ``crop``).
-
-        ``options`` are `remote_core.tracker_options.TrackerOptions` fields and override the
-        checkpoint's values (None: not given); ``frame_check`` replaces the frame check (its
-        three intensity thresholds also set those options). Raises
-        ``remote_core.models.checkpoint.CheckpointError`` naming the file when it is missing,
-        truncated or not a REMOTE checkpoint, ValueError naming a bad option and its source.
-        """
-        from remote_core.tracker_options import load_tracker
-
-        if frame_check is not None:
-            options |= {
-                "dark_level": frame_check.dark_level,
-                "bright_level": frame_check.bright_level,
-                "min_contrast": frame_check.min_contrast,
-            }
-        tracker = load_tracker(path, device=device, initial_pose=initial_pose, **options).tracker
-        if frame_check is not None:
-            tracker.frame_check = frame_check
-        return tracker
-
     @property
     def pose(self) -> NDArray[np.float64]:
         """The current T_world_cam [4, 4] (a copy): the anchor's pose, or the held pose."""
@@ -311,10 +278,6 @@ class Tracker:
         self._held_shape: tuple[int, int] | None = None
         self._chain_length = 0
         self._periods.restart()
-
-    def set_pose(self, pose: ArrayLike) -> None:
-        """Set the current pose: the anchor frame is at ``pose`` and chaining continues from it."""
-        self._pose = check_pose(pose)
 
     def fork(self, model: TrackerNetwork) -> Tracker:
         """A tracker in this one's state (anchor, pose, time lines, period estimate, options)

@@ -167,7 +167,6 @@ def test_relative_pose_and_chain_reconstruct_trajectory():
     poses = random_poses(8, seed=3)
     rel = g.relative_pose(poses[:-1], poses[1:])
     np.testing.assert_allclose(rel, np.linalg.inv(poses[:-1]) @ poses[1:], atol=1e-12)
-    np.testing.assert_allclose(g.compose_poses(poses[:-1], rel), poses[1:], atol=1e-12)
     chained = g.chain_poses(poses[0], rel)
     assert chained.shape == (8, 4, 4)
     np.testing.assert_allclose(chained, poses, atol=1e-12)

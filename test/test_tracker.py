@@ -18,6 +18,7 @@ from remote_core.geometry import chain_poses, make_pose, quat_to_rot, vec_to_pos
 from remote_core.models import build_model, get_config
 from remote_core.models.checkpoint import CheckpointError, save_checkpoint
 from remote_core.tracker import PoseError, Tracker, TrackState
+from remote_core.tracker_options import load_tracker
 from remote_ros.testing.frame_publisher import synthetic_frame
 
 SIZE = 64
@@ -169,15 +170,17 @@ def test_reset_and_initial_pose(model) -> None:
     np.testing.assert_array_equal(tracker.initial_pose, moved)
 
 
-def test_set_pose_continues_the_chain_from_the_new_pose(model) -> None:
+def test_a_reset_to_a_new_pose_chains_on_from_it(model) -> None:
     tracker = Tracker(model, frame_stride=2)
-    list(tracker.run(frames([0])))
+    list(tracker.run(frames([0, 1, 2])))
     there = make_pose(np.eye(3), [5.0, 0.0, 0.0])
-    tracker.set_pose(there)
-    (answer,) = [a for a in tracker.run(frames([1, 2])) if a.state is TrackState.TRACKING]
-    np.testing.assert_allclose(answer.pose, there @ answer.relative)
+    tracker.reset(initial_pose=there)
+    answers = list(tracker.run(frames([3, 4, 5])))
+    assert [a.state for a in answers] == [TrackState.INITIALIZED, TrackState.TRACKING]
+    np.testing.assert_allclose(answers[0].pose, there)
+    np.testing.assert_allclose(answers[1].pose, there @ answers[1].relative)
     with pytest.raises(PoseError, match="rotation"):
-        tracker.set_pose(np.diag([2.0, 1.0, 1.0, 1.0]))
+        tracker.reset(initial_pose=np.diag([2.0, 1.0, 1.0, 1.0]))
 
 
 @pytest.mark.parametrize("level", [0, 255], ids=["black", "saturated"])
@@ -324,14 +327,14 @@ def test_bad_frames_raise_frame_error(model, rgb, crop, message: str) -> None:
         tracker.push(rgb, START)
 
 
-def test_from_checkpoint_and_a_bad_checkpoint(model, tmp_path) -> None:
+def test_a_tracker_from_a_checkpoint_and_a_bad_checkpoint(model, tmp_path) -> None:
     path = tmp_path / "tiny.pt"
     save_checkpoint(path, model, {"purpose": "test"})
     sequence = frames(list(range(5)))
-    loaded = [a.pose for a in Tracker.from_checkpoint(path, frame_stride=4).run(sequence)]
+    loaded = [a.pose for a in load_tracker(path, frame_stride=4).tracker.run(sequence)]
     direct = [a.pose for a in Tracker(model, frame_stride=4).run(sequence)]
     np.testing.assert_allclose(np.stack(loaded), np.stack(direct), atol=1e-6)
     truncated = tmp_path / "truncated.pt"
     truncated.write_bytes(path.read_bytes()[:1000])
     with pytest.raises(CheckpointError, match=r"truncated\.pt"):
-        Tracker.from_checkpoint(truncated)
+        load_tracker(truncated)

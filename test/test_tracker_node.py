@@ -35,7 +35,7 @@ from msg_bridge.types import rclpy_types
 from remote_core.geometry import make_pose, quat_to_rot
 from remote_core.models import build_model, get_config
 from remote_core.models.checkpoint import save_checkpoint
-from remote_core.tracker import Tracker
+from remote_core.tracker_options import load_tracker
 from remote_ros.testing.frame_publisher import synthetic_frame
 from remote_ros.testing.ros_util import (
     Collector,
@@ -95,7 +95,7 @@ def offline_poses(checkpoint: Path, frames: list[tuple[np.ndarray, int]], **opti
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        tracker = Tracker.from_checkpoint(checkpoint, **options)
+        tracker = load_tracker(checkpoint, **options).tracker
         return [(a.stamp_ns, a.pose) for a in tracker.run(frames) if a.is_estimate]
     finally:
         torch.set_num_threads(threads)

@@ -46,7 +46,7 @@ from msg_bridge.types import rclpy_types
 from remote_core.geometry import make_pose, quat_log, rot_to_quat
 from remote_core.models import build_model, get_config
 from remote_core.models.checkpoint import save_checkpoint
-from remote_core.tracker import Tracker
+from remote_core.tracker_options import load_tracker
 from remote_ros.testing.frame_publisher import synthetic_frame
 from remote_ros.testing.ros_util import (
     Collector,
@@ -234,7 +234,7 @@ def test_tracker_node_in_an_arm_stack(checkpoint: Path, start_node) -> None:
         R_rep103_optical = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
         start_tool[:3, :3] = R_rep103_optical @ X[:3, :3].T
         start_camera = start_tool @ X
-        tracker = Tracker.from_checkpoint(checkpoint, frame_stride=2, initial_pose=start_camera)
+        tracker = load_tracker(checkpoint, frame_stride=2, initial_pose=start_camera).tracker
         rgbs = [(synthetic_frame(i, FRAME_H, FRAME_W), START + i * PERIOD) for i in range(5)]
         expected = [a for a in tracker.run(rgbs) if a.is_estimate]
         assert [stamp_to_ns(m.header.stamp) for m in poses.messages] == [

@@ -21,7 +21,6 @@ from remote_core.frames import check_frame, parse_crop_words, prepare_frame, res
 from remote_core.geometry import pose_to_vec
 from remote_core.models import build_model, get_config
 from remote_core.models.checkpoint import load_checkpoint, save_checkpoint
-from remote_core.tracker import Tracker
 from remote_core.tracker_options import TrackerOptions, load_tracker
 from remote_core.train.sources import simulate_sequence
 from remote_core.tum import read_tum
@@ -92,14 +91,14 @@ def test_bad_values_name_the_option_and_its_source(metadata, overrides, message)
 
 def test_checkpoint_metadata_reaches_the_tracker(model, tmp_path) -> None:
     path = save_checkpoint(tmp_path / "c.pt", model, {"frame_stride": 2, "crop": "center"})
-    tracker = Tracker.from_checkpoint(path, precision="fp32")
+    tracker = load_tracker(path, precision="fp32").tracker
     assert (tracker.frame_stride, tracker.crop, tracker.precision) == (2, "center", "fp32")
     loaded = load_tracker(path, frame_stride=5, precision="fp32")
     assert loaded.tracker.frame_stride == 5 and loaded.options.sources["crop"] == "checkpoint"
     assert loaded.metadata["crop"] == "center"
     bad = save_checkpoint(tmp_path / "bad.pt", model, {"crop": [0, 0, 8]})
     with pytest.raises(ValueError, match=f"checkpoint {bad} metadata crop"):
-        Tracker.from_checkpoint(bad)
+        load_tracker(bad)
 
 
 def test_an_input_size_override_runs_the_checkpoints_weights_at_that_size(model, tmp_path) -> None:
@@ -212,9 +211,9 @@ def test_node_over_dds_equals_remote_evaluate_with_a_cropped_checkpoint(
         assert want_stamps.tolist() == seq.stamps_ns[::2].tolist()  # stride 2: frames 0, 2, ...
 
         # The same frames tracked whole must give other poses, else the test proves nothing.
-        uncropped = Tracker.from_checkpoint(
+        uncropped = load_tracker(
             checkpoint, crop="none", precision="fp32", initial_pose=seq.poses[0]
-        )
+        ).tracker
         frames = ((seq.frame(i), stamp) for i, stamp in enumerate(seq.stamps_ns.tolist()))
         whole = [a.pose for a in uncropped.run(frames) if a.is_estimate]
         assert np.abs(pose_rows(whole) - pose_rows(want_poses)).max() > 1e-4

@@ -16,12 +16,9 @@ from __future__ import annotations
 import inspect
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Any
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from remote_core.data.sequence import Sequence
 
 
 @dataclass(frozen=True)
@@ -88,6 +85,14 @@ class CollectedOption:
     off_help: str
 
 
+class OptionReader(Protocol):
+    """A reader class as `collect_options` sees it: its declared ``OPTIONS`` (and, being a
+    class, ``__name__`` and the ``__init__`` that takes them). Every
+    `remote_core.data.sequence.Sequence` reader is one."""
+
+    OPTIONS: ClassVar[tuple[ReaderOption, ...]]
+
+
 def intrinsics_matrix(values: list[float]) -> np.ndarray:
     """(fx, fy, cx, cy) in pixels -> the 3x3 pinhole K (float64)."""
     fx, fy, cx, cy = values
@@ -130,7 +135,7 @@ CROP = ReaderOption(
 )
 
 
-def _keyword_parameters(reader: type[Sequence]) -> set[str]:
+def _keyword_parameters(reader: type[OptionReader]) -> set[str]:
     parameters = inspect.signature(reader.__init__).parameters.values()
     return {p.name for p in parameters if p.kind is inspect.Parameter.KEYWORD_ONLY}
 
@@ -143,7 +148,7 @@ def _merged_help(texts: list[tuple[str, str]]) -> str:
     return "; ".join(f"{fmt}: {text}" for fmt, text in texts)
 
 
-def collect_options(formats: Mapping[str, type[Sequence]]) -> tuple[CollectedOption, ...]:
+def collect_options(formats: Mapping[str, type[OptionReader]]) -> tuple[CollectedOption, ...]:
     """Every option the readers of ``formats`` (name -> reader class with ``OPTIONS``) declare,
     once per name, in first-declared order.
 

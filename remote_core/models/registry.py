@@ -12,8 +12,9 @@ The registries are filled when ``remote_core.models`` is imported: its ``__init_
 every module that registers. What each slot's builders take and return:
 
 * ``FLOW_ESTIMATORS`` (config ``flow_source``, besides "external"): ``(centering: str)`` ->
-  a ``FastFlowNet`` (or a subclass): ``centering``, ``estimate(prev, cur)``,
-  ``frame_pyramid(frame)``, ``flow_from_pyramids(first, second, size)`` (fastflownet.py).
+  a ``FlowEstimator`` module (``FastFlowNet`` or a subclass, fastflownet.py): ``centering``,
+  ``estimate(prev, cur)``, ``frame_pyramid(frame)``, ``pair_pyramids(prev, cur)``,
+  ``flow_from_pyramids(first, second, size)``.
 * ``SHARED_EXTRACTORS`` (``shared_extractor``, F_S): ``()`` -> a ``FeatureExtractor`` taking an
   ImageNet-normalised image [B, 3, H, W] to [B, out_channels, H/r, W/r]; registered with
   ``reduction=r`` so a config can be checked without building it.
@@ -33,12 +34,9 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Generic, Protocol, TypeVar
+from typing import Any, Generic, Protocol, TypeVar
 
 from torch import Tensor, nn
-
-if TYPE_CHECKING:
-    from remote_core.models.fastflownet import FastFlowNet
 
 Built = TypeVar("Built")
 """What the builders of a registry return (a module type, or a Protocol modules satisfy)."""
@@ -52,6 +50,24 @@ class FeatureExtractor(Protocol):
     out_channels: int
 
     def __call__(self, x: Tensor) -> Tensor: ...
+
+
+class FlowEstimator(Protocol):
+    """What the flow builders return (``FastFlowNet``, fastflownet.py, is one): a module
+    estimating flow [B, 2, H, W] in pixels from RGB frames [B, 3, H, W] in [0, 1], directly or
+    from per-frame pyramids (with ``centering`` "frame": each frame centred on its own)."""
+
+    centering: str
+
+    def estimate(self, prev: Tensor, cur: Tensor) -> Tensor: ...
+
+    def frame_pyramid(self, image: Tensor) -> dict[int, Tensor]: ...
+
+    def pair_pyramids(self, prev: Tensor, cur: Tensor) -> tuple[dict[int, Tensor], ...]: ...
+
+    def flow_from_pyramids(
+        self, first: dict[int, Tensor], second: dict[int, Tensor], size: tuple[int, int]
+    ) -> Tensor: ...
 
 
 class UnknownNameError(ValueError):
@@ -128,7 +144,7 @@ class Registry(Generic[Built]):
         return isinstance(name, str) and name in self._entries
 
 
-FLOW_ESTIMATORS: Registry[FastFlowNet] = Registry("flow estimator")
+FLOW_ESTIMATORS: Registry[FlowEstimator] = Registry("flow estimator")
 SHARED_EXTRACTORS: Registry[FeatureExtractor] = Registry(
     "shared extractor", required_info=("reduction",)
 )

@@ -1,15 +1,14 @@
 """How many CPU threads inference uses: the free cores, and a probe of 1 against N.
 
-The parts of the ``threads`` tracker option (`remote_core.perf.backends.resolve_threads`):
-a positive count is used as given (``--threads``, the node's ``torch_threads``); ``"auto"``
-takes the CPUs this process may run on (its affinity mask) less the busy ones, at least 1
-(`free_cores`: the busy share of those CPUs over a quarter of a second of /proc/stat, or the
-1-minute load average where /proc/stat cannot be read; the load average lags a minute behind,
-so a command that just finished would still count as busy), and, when that is more than 1, a
-start-up probe
-(`probe_threads`) times one inference call at 1 thread and at that count and keeps the faster:
-on shared cores a multi-threaded op stalls on the busiest core, so more threads are not always
-faster.
+The parts of the ``threads`` tracker option (`remote_core.perf.backends.start_threads` and
+`remote_core.perf.backends.probe_network_threads`): a positive count is used as given
+(``--threads``, the node's ``torch_threads``); ``"auto"`` takes the CPUs this process may run
+on (its affinity mask) less the busy ones, at least 1 (`free_cores`: the busy share of those
+CPUs over a quarter of a second of /proc/stat, or the 1-minute load average where /proc/stat
+cannot be read; the load average lags a minute behind, so a command that just finished would
+still count as busy), and, when that is more than 1, a start-up probe (`probe_threads`) times
+one inference call at 1 thread and at that count and keeps the faster: on shared cores a
+multi-threaded op stalls on the busiest core, so more threads are not always faster.
 """
 
 from __future__ import annotations

@@ -33,7 +33,7 @@ from sensor_msgs.msg import Image
 from msg_bridge.image import SUPPORTED_ENCODINGS, image_to_frame, rgb_to_image
 from msg_bridge.stamp import NS_PER_S, make_header, stamp_to_ns
 from msg_bridge.types import rclpy_types
-from remote_core.tracker import Tracker
+from remote_core.tracker_options import load_tracker
 from remote_ros.testing.frame_publisher import synthetic_frame
 from remote_ros.testing.node_harness import NodeLink
 
@@ -268,7 +268,7 @@ def offline_answers(checkpoint: Path, plan: list[Step], **options: Any) -> list[
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        tracker = Tracker.from_checkpoint(checkpoint, **options)
+        tracker = load_tracker(checkpoint, **options).tracker
         return [tracker.push(rgb, stamp) for rgb, stamp in tracked_frames(plan)]
     finally:
         torch.set_num_threads(threads)
