@@ -28,7 +28,8 @@ import torch
 
 from remote_core.perf.bench import bench_model
 from remote_core.perf.cpu import cpu_info
-from remote_core.perf.onnx_backend import OnnxPoseNet, _sim_frames, build_onnx_posenet
+from remote_core.perf.int8_gate import sim_keyframes
+from remote_core.perf.onnx_backend import OnnxPoseNet, build_onnx_posenet
 
 WARMUP = 3
 
@@ -93,7 +94,7 @@ def main() -> None:
     cpu = cpu_info()
     print(f"{source} at {size} HxW, ONNX Runtime {args.precision}, 1 thread; {cpu.model} "
           f"(flags {' '.join(cpu.flags)}); load {os.getloadavg()}")  # fmt: skip
-    frames, _ = _sim_frames(202, 2, 4, size, None)
+    frames, _ = sim_keyframes("nasal", 4800, 2, 4, size, None)
     prev, cur = (f.numpy() for f in frames)
     caches = net.encode_frame(frames[0]), net.encode_frame(frames[1])
 

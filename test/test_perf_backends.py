@@ -1,15 +1,19 @@
-"""Inference backends, threads and the GEMM ceiling (remote_core.perf, issue 14).
+"""Inference backends, the int8 accuracy gate, threads and the GEMM ceiling (remote_core.perf).
 
 A randomly initialised REMOTE net at 64x64 is exported once as a per-frame encoder and a pair
-head; ONNX Runtime sessions run on one thread. Nothing here is timed: speed is what
-``remote bench`` measures (docs/benchmarks.md). Tests that exercise the builder's logic
-(accuracy gate, tracker options) reuse the exported files instead of exporting again.
+head and quantised once, for real, on the gate's calibration sequences; ONNX Runtime sessions
+run on one thread. Nothing here is timed: speed is what ``remote bench`` measures
+(docs/benchmarks.md). Tests that exercise the builder's logic (gate, fallback, cache, tracker
+options) reuse the exported and quantised files instead of making them again, and run the real
+gate on fewer check frames (`small_gate`); the slow test runs the whole gate on the shipped
+checkpoint.
 """
 
 from __future__ import annotations
 
 import copy
 import itertools
+import logging
 import shutil
 import subprocess
 import sys
@@ -20,11 +24,13 @@ import numpy as np
 import onnx
 import pytest
 import torch
+from onnx import numpy_helper
 from torch import nn
 
 from remote_core.models import build_model, get_config
+from remote_core.models.checkpoint import load_checkpoint
 from remote_core.models.export import cache_names, export_split_onnx
-from remote_core.perf import backends, gemm, onnx_backend, threads
+from remote_core.perf import backends, gemm, int8_gate, onnx_backend, threads
 from remote_core.perf.bench import BenchSettings, bench_frames, run_pipeline_bench
 from remote_core.perf.cpu import cpu_info, read_cpuinfo
 from remote_core.perf.inference import PrecisionError, prepare_for_inference, resolve_precision
@@ -32,6 +38,8 @@ from remote_core.perf.onnx_backend import BackendAccuracyError, OnnxPoseNet
 from remote_core.tracker_options import TrackerOptions
 
 SIZE = 64
+INT8 = onnx.TensorProto.INT8
+SHIPPED = Path(__file__).resolve().parents[1] / "remote_ros" / "data" / "remote_sim.pt"
 
 
 @pytest.fixture(scope="module")
@@ -57,6 +65,55 @@ def reuse_export(monkeypatch, split) -> None:
         )
 
     monkeypatch.setattr(onnx_backend, "export_split_onnx", copy)
+
+
+@pytest.fixture(scope="module")
+def quantised(split, tmp_path_factory) -> tuple[Path, Path]:
+    """The module's graphs quantised for real on 3 keyframes of each calibration sequence."""
+    encoder, head, names = split
+    sequences = int8_gate.calibration_sequences((SIZE, SIZE), 4, None, keyframes=3)
+    return onnx_backend._quantise(encoder, head, names, sequences, tmp_path_factory.mktemp("q"))
+
+
+@pytest.fixture
+def small_gate(monkeypatch) -> None:
+    """The real gate on one nasal and one colon check sequence of 3 keyframes."""
+    monkeypatch.setattr(int8_gate, "CHECK_SEQUENCES", (("nasal", 4800), ("colon", 4810)))
+    monkeypatch.setattr(int8_gate, "CHECK_KEYFRAMES", 3)
+
+
+def _wrong_scale(graph: Path, target: Path, factor: float) -> Path:
+    """A copy of the int8 ``graph`` whose every int8 weight dequantises with ``factor`` times
+    its scale: a quantiser that got its weight scales wrong."""
+    model = onnx.load(str(graph))
+    initialisers = {i.name: i for i in model.graph.initializer}
+    changed = 0
+    for node in model.graph.node:
+        weight = initialisers.get(node.input[0]) if node.op_type == "DequantizeLinear" else None
+        if weight is not None and weight.data_type == INT8:
+            scale = initialisers[node.input[1]]
+            value = numpy_helper.to_array(scale) * np.float32(factor)
+            scale.CopyFrom(numpy_helper.from_array(value.astype(np.float32), scale.name))
+            changed += 1
+    assert changed > 10
+    onnx.save(model, str(target))
+    return target
+
+
+@pytest.fixture
+def reuse_quantised(monkeypatch, quantised) -> list[float]:
+    """Builds copy the module's real int8 graphs instead of quantising again; set the returned
+    list's item to a factor other than 1 to damage the head's weight scales (`_wrong_scale`)."""
+    factor = [1.0]
+
+    def copy(encoder, head, names, sequences, folder):
+        assert len(sequences) == len(int8_gate.CALIBRATION_SEQUENCES)
+        q_encoder = Path(shutil.copy(quantised[0], Path(folder) / "encoder_int8.onnx"))
+        q_head = _wrong_scale(quantised[1], Path(folder) / "head_int8.onnx", factor[0])
+        return q_encoder, q_head
+
+    monkeypatch.setattr(onnx_backend, "_quantise", copy)
+    return factor
 
 
 def _frames(count: int, seed: int = 0) -> list[torch.Tensor]:
@@ -97,9 +154,9 @@ def test_a_config_with_external_flow_does_not_split_and_auto_keeps_torch(monkeyp
     assert backends.prepare_backend(external, "auto", "auto", "cpu", 1) == (external, "torch")
 
 
-def test_int8_quantises_the_arithmetic_but_not_the_pose_output(model, split, tmp_path) -> None:
-    encoder, head, names = split
-    q_encoder, q_head = onnx_backend._quantise(encoder, head, names, _frames(3, seed=1), tmp_path)
+def test_int8_quantises_the_arithmetic_but_not_the_pose_output(model, split, quantised) -> None:
+    names = split[2]
+    q_encoder, q_head = quantised
     graph = onnx.load(str(q_head)).graph
     producers = {out: node for node in graph.node for out in node.output}
     quantised_inputs = [
@@ -134,54 +191,155 @@ class _Offset(nn.Module):
         return pose + torch.tensor([[1e-3, 0, 0, 0, 0, 0, 0]]), cache
 
 
-def test_accuracy_cost_is_zero_for_the_reference_and_sees_an_offset(model) -> None:
-    same = onnx_backend.accuracy_cost(model, model, frame_stride=1, frames=3)
+def test_accuracy_cost_is_zero_for_the_reference_and_sees_an_offset(model, small_gate) -> None:
+    same = int8_gate.accuracy_cost(model, model)
     assert same["vs_fp32_translation_rmse_mm"] == 0.0 and same["ate_cost"] == 0.0
-    assert same["pairs"] == 4 and same["ate_fp32_mm"] > 0
-    moved = onnx_backend.accuracy_cost(_Offset(model), model, frame_stride=1, frames=3)
-    # Offsets of 1 mm per pair accumulate along each 2-pair chain: 1 and ~2 mm off.
-    assert 0.7 < moved["vs_fp32_translation_rmse_mm"] < 2.0
+    assert same["vs_fp32_rotation_rmse_deg"] == 0.0 and same["refusals"] == []
+    assert same["pairs"] == 4 and same["ate_fp32_mm"] > 0 and same["rot_fp32_deg"] > 0
+    assert [(s["scene"], s["seed"]) for s in same["sequences"]] == [
+        ("nasal", 4800),
+        ("colon", 4810),
+    ]
+    moved = int8_gate.accuracy_cost(_Offset(model), model)
+    # 1 mm per pair accumulates along each 2-pair chain: 0, 1 and 2 mm off, RMSE sqrt(5/3).
+    assert moved["vs_fp32_translation_rmse_mm"] == pytest.approx(np.sqrt(5 / 3), rel=0.02)
+    assert moved["vs_fp32_translation_of_ate"] == pytest.approx(
+        moved["vs_fp32_translation_rmse_mm"] / moved["ate_fp32_mm"], rel=1e-3
+    )
     assert moved["vs_fp32_rotation_max_deg"] == 0.0
 
 
-def _fake_costs(monkeypatch, int8_cost: float) -> None:
-    def cost(net, _reference, *_args, **_kwargs):
-        value = int8_cost if net.inference_precision == "int8" else 0.0
-        return {"ate_cost": value, "precision": net.inference_precision}
+def test_the_gate_frames_come_from_the_realistic_camera() -> None:
+    frames, poses = int8_gate.sim_keyframes("nasal", 4800, 3, 4, (SIZE, SIZE), None)
+    assert len(frames) == 3 and poses.shape == (3, 4, 4)
+    assert int8_gate.render_size((128, 128), "center") == (160, 160)
+    assert int8_gate.render_size((128, 128), (420, 0, 1080, 1080)) == (160, 160)
+    assert int8_gate.render_size((128, 128), (0, 0, 1920, 1080)) == (288, 160)
+    corner, centre = frames[0][0, :, :3, :3], frames[0][0, :, 28:36, 28:36]
+    assert corner.max() < 0.05 < centre.mean()  # the circular field-of-view mask is black
+    seeds = {seed for _, seed in int8_gate.CALIBRATION_SEQUENCES + int8_gate.CHECK_SEQUENCES}
+    assert len(seeds) == 7 and all(4700 <= seed < 4900 for seed in seeds)  # unused seeds
+    assert {scene for scene, _ in int8_gate.CHECK_SEQUENCES} == {"nasal", "colon"}
 
-    monkeypatch.setattr(onnx_backend, "accuracy_cost", cost)
-    monkeypatch.setattr(onnx_backend, "_quantise", lambda encoder, head, *_args: (encoder, head))
-    monkeypatch.setattr(onnx_backend, "_sim_frames", lambda *_args: (_frames(2), []))
+
+def _figures(**changes) -> dict:
+    figures = {
+        "ate_mm": 2.0,
+        "ate_fp32_mm": 2.0,
+        "ate_cost": 0.0,
+        "vs_fp32_translation_rmse_mm": 0.1,
+        "vs_fp32_translation_of_ate": 0.05,
+        "vs_fp32_rotation_rmse_deg": 0.01,
+        "vs_fp32_rotation_of_error": 0.02,
+    }
+    return figures | changes
 
 
-def test_int8_above_the_ate_limit_is_refused_and_auto_falls_back(
-    model,
-    reuse_export,
-    monkeypatch,
+def test_the_gate_bounds_the_deviation_from_fp32_both_ways() -> None:
+    assert int8_gate.refusals(_figures()) == []
+    limit = int8_gate.MAX_TRANSLATION_DEVIATION
+    assert int8_gate.refusals(_figures(vs_fp32_translation_of_ate=limit)) == []
+    # A build that lowers the ATE but moves the trajectory is refused.
+    (reason,) = int8_gate.refusals(_figures(ate_cost=-0.2, vs_fp32_translation_of_ate=limit + 0.01))
+    assert reason.startswith("trajectory 0.100 mm RMSE from fp32 torch's, 0.160 of its ATE")
+    rotated = int8_gate.MAX_ROTATION_DEVIATION + 0.01
+    (reason,) = int8_gate.refusals(_figures(ate_cost=-0.2, vs_fp32_rotation_of_error=rotated))
+    assert reason.startswith("orientation 0.010 deg RMS from fp32 torch's")
+    (reason,) = int8_gate.refusals(_figures(ate_cost=int8_gate.MAX_ATE_COST + 0.01))
+    assert "+3.0% against fp32 torch's" in reason
+    nan = float("nan")
+    broken = _figures(ate_cost=nan, vs_fp32_translation_of_ate=nan, vs_fp32_rotation_of_error=nan)
+    assert len(int8_gate.refusals(broken)) == 3
+
+
+def test_the_real_int8_build_passes_the_gate_and_a_wrong_scale_is_refused(
+    model, split, quantised, small_gate, tmp_path
 ) -> None:
-    _fake_costs(monkeypatch, onnx_backend.MAX_ATE_COST + 0.01)
-    with pytest.raises(BackendAccuracyError, match=r"ATE 3\.0% above fp32 torch's"):
+    names = split[2]
+    int8 = OnnxPoseNet(model, *quantised, names, "int8", threads=1)
+    passed = int8_gate.accuracy_cost(int8, model)
+    assert passed["refusals"] == [] and passed["vs_fp32_translation_rmse_mm"] > 0
+    damaged = _wrong_scale(quantised[1], tmp_path / "head.onnx", 2.0)
+    refused = int8_gate.accuracy_cost(
+        OnnxPoseNet(model, quantised[0], damaged, names, "int8", threads=1), model
+    )
+    assert any(r.startswith("trajectory") for r in refused["refusals"]), refused
+    assert refused["vs_fp32_translation_of_ate"] > 2 * int8_gate.MAX_TRANSLATION_DEVIATION
+
+
+def test_a_refused_int8_build_falls_back_with_the_gate_reason(
+    model, reuse_export, reuse_quantised, small_gate, monkeypatch, caplog
+) -> None:
+    reuse_quantised[0] = 2.0  # a wrong scale: the real gate refuses it
+    with pytest.raises(BackendAccuracyError, match=r"refused by its accuracy gate .*; trajectory"):
         onnx_backend.build_onnx_posenet(model, "int8")
-    fallback = onnx_backend.build_onnx_posenet(model, "auto")
-    assert fallback.inference_precision == "fp32"
-    assert fallback.accuracy["refused_int8"]["ate_cost"] == pytest.approx(0.03)
-    _fake_costs(monkeypatch, onnx_backend.MAX_ATE_COST)
-    assert onnx_backend.build_onnx_posenet(model, "auto").inference_precision == "int8"
-    # backend auto: ONNX Runtime int8 on a CPU without AMX, else torch
+    with caplog.at_level(logging.WARNING):
+        fallback = onnx_backend.build_onnx_posenet(model, "auto")
+    assert fallback.inference_precision == "fp32" and fallback.accuracy["refusals"] == []
+    assert fallback.accuracy["refused_int8"]["refusals"]
+    assert "int8 refused (ATE" in caplog.text and "; trajectory" in caplog.text
     monkeypatch.setattr(backends, "has_amx", lambda: False)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        assert backends.prepare_backend(model, "auto", "auto", "cpu", 1) == (model, "torch")
+    assert "backend auto: ONNX Runtime int8 refused by its accuracy gate (ATE" in caplog.text
+    reuse_quantised[0] = 1.0  # the real quantisation passes
+    assert onnx_backend.build_onnx_posenet(model, "auto").inference_precision == "int8"
     net, engine = backends.prepare_backend(model, "auto", "auto", "cpu", 1)
     assert engine == "onnxruntime" and net.inference_precision == "int8"
-    _fake_costs(monkeypatch, 0.5)
-    assert backends.prepare_backend(model, "auto", "auto", "cpu", 1) == (model, "torch")
+    assert net.accuracy["refusals"] == []
     monkeypatch.setattr(backends, "has_amx", lambda: True)
     assert backends.prepare_backend(model, "auto", "auto", "cpu", 1) == (model, "torch")
 
 
+@pytest.mark.slow
+def test_the_shipped_checkpoint_passes_the_whole_gate_and_a_wrong_scale_is_refused(
+    monkeypatch, tmp_path, caplog
+) -> None:
+    """The real build of the shipped checkpoint as the node makes it (its stride and crop, the
+    whole gate: calibration and check sequences at full length) passes; the same quantisation
+    with the pair head's weight scales 3 % too large is refused and ``auto`` falls back to fp32.
+    That damage can lower the ATE (an ATE-only gate passes it) while it moves the trajectory
+    and its orientations: the two-sided bounds refuse it."""
+    monkeypatch.setenv("REMOTE_ROS_CACHE", "")
+    model, metadata = load_checkpoint(SHIPPED)
+    model = model.float()
+    stride, crop = metadata["frame_stride"], metadata["crop"]
+    made: list[tuple[Path, Path]] = []
+    real_quantise = onnx_backend._quantise
+
+    def keep(encoder, head, names, sequences, folder):
+        assert [len(s) for s in sequences] == [8, 8, 8]
+        graphs = real_quantise(encoder, head, names, sequences, folder)
+        made.append(tuple(Path(shutil.copy(g, tmp_path / g.name)) for g in graphs))
+        return graphs
+
+    monkeypatch.setattr(onnx_backend, "_quantise", keep)
+    int8 = onnx_backend.build_onnx_posenet(model, "int8", frame_stride=stride, crop=crop)
+    report = int8.accuracy
+    assert report["refusals"] == [], report
+    assert report["pairs"] == 60 and report["vs_fp32_translation_rmse_mm"] > 0
+    assert report["vs_fp32_translation_of_ate"] <= int8_gate.MAX_TRANSLATION_DEVIATION
+    assert report["vs_fp32_rotation_of_error"] <= int8_gate.MAX_ROTATION_DEVIATION
+
+    def damaged(encoder, head, names, sequences, folder):
+        q_encoder = Path(shutil.copy(made[0][0], Path(folder) / "encoder_int8.onnx"))
+        return q_encoder, _wrong_scale(made[0][1], Path(folder) / "head_int8.onnx", 1.03)
+
+    monkeypatch.setattr(onnx_backend, "_quantise", damaged)
+    with caplog.at_level(logging.WARNING):
+        fallback = onnx_backend.build_onnx_posenet(model, "auto", frame_stride=stride, crop=crop)
+    assert fallback.inference_precision == "fp32"
+    refused = fallback.accuracy["refused_int8"]
+    assert any(r.startswith("trajectory") for r in refused["refusals"]), refused
+    assert any(r.startswith("orientation") for r in refused["refusals"]), refused
+    assert "int8 refused (" in caplog.text
+
+
 def test_a_build_is_kept_on_disk_and_reused_until_anything_it_depends_on_changes(
-    model, reuse_export, monkeypatch, tmp_path
+    model, reuse_export, reuse_quantised, small_gate, monkeypatch, tmp_path
 ) -> None:
     monkeypatch.setenv("REMOTE_ROS_CACHE", str(tmp_path))
-    _fake_costs(monkeypatch, 0.0)
     builds = []
     real_build = onnx_backend._build
     monkeypatch.setattr(onnx_backend, "_build", lambda *a: builds.append(a) or real_build(*a))
@@ -190,6 +348,7 @@ def test_a_build_is_kept_on_disk_and_reused_until_anything_it_depends_on_changes
     again = onnx_backend.build_onnx_posenet(model, "int8", threads=2)
     assert again.from_cache and len(builds) == 1 and again.threads == 2
     assert (again.inference_precision, again.accuracy) == ("int8", first.accuracy)
+    assert again.accuracy["limits"]["vs_fp32_translation_of_ate"] == 0.15
     frames = _frames(2)
     with torch.inference_mode():
         torch.testing.assert_close(
@@ -201,15 +360,19 @@ def test_a_build_is_kept_on_disk_and_reused_until_anything_it_depends_on_changes
         next(changed.parameters()).add_(1e-3)
     onnx_backend.build_onnx_posenet(changed, "int8")
     assert len(builds) == 3  # another stride, other weights: other keys
+    monkeypatch.setitem(int8_gate.GATE_RECIPE, "version", int8_gate.GATE_VERSION + 1)
+    assert not onnx_backend.build_onnx_posenet(model, "int8").from_cache  # another gate
+    monkeypatch.setitem(int8_gate.GATE_RECIPE, "version", int8_gate.GATE_VERSION)
+    assert len(builds) == 4
     (first.cache_folder / "build.json").write_text("{")  # damaged: ignored, built anew
     rebuilt = onnx_backend.build_onnx_posenet(model, "int8")
-    assert not rebuilt.from_cache and len(builds) == 4
+    assert not rebuilt.from_cache and len(builds) == 5
     assert onnx_backend.build_onnx_posenet(model, "int8").from_cache
     (rebuilt.cache_folder / "encoder.onnx").write_bytes(b"not a graph")
-    assert not onnx_backend.build_onnx_posenet(model, "int8").from_cache and len(builds) == 5
+    assert not onnx_backend.build_onnx_posenet(model, "int8").from_cache and len(builds) == 6
     monkeypatch.setenv("REMOTE_ROS_CACHE", "")
     off = onnx_backend.build_onnx_posenet(model, "int8")
-    assert (off.from_cache, off.cache_folder, len(builds)) == (False, None, 6)
+    assert (off.from_cache, off.cache_folder, len(builds)) == (False, None, 7)
 
 
 def test_options_refuse_a_precision_the_backend_cannot_run() -> None:
@@ -230,11 +393,8 @@ def test_options_refuse_a_precision_the_backend_cannot_run() -> None:
 
 
 def test_a_tracker_on_onnxruntime_tracks_like_the_torch_one(
-    model,
-    reuse_export,
-    monkeypatch,
+    model, reuse_export, small_gate
 ) -> None:
-    monkeypatch.setattr(onnx_backend, "accuracy_cost", lambda *_a, **_k: {"ate_cost": 0.0})
     frames = bench_frames(count=4, frame_stride=1, size_wh=(96, 96))
     common = {"frame_period_ns": 1, "frame_stride": 1, "precision": "fp32", "threads": 1}
     trackers = [
@@ -249,15 +409,13 @@ def test_a_tracker_on_onnxruntime_tracks_like_the_torch_one(
         torch_pose, onnx_pose = (t.push(frame, stamp) for t in trackers)
         assert torch_pose.state == onnx_pose.state
         np.testing.assert_allclose(onnx_pose.pose, torch_pose.pose, atol=1e-5)
+    report = trackers[1].model.accuracy  # the fp32 build's real gate figures, as a report
+    assert report["refusals"] == [] and report["vs_fp32_translation_rmse_mm"] < 1e-3
 
 
 def test_the_bench_times_the_onnx_backend_by_its_own_stages(
-    model,
-    reuse_export,
-    monkeypatch,
+    model, reuse_export, reuse_quantised, small_gate
 ) -> None:
-    stub = {"ate_cost": 0.001, "note": "stub"}
-    monkeypatch.setattr(onnx_backend, "accuracy_cost", lambda *_a, **_k: stub)
     settings = BenchSettings.quick(
         backend="onnxruntime", precision="fp32", threads=1, tvl1_repeats=0, ceiling_s=0.01
     )
@@ -272,7 +430,10 @@ def test_the_bench_times_the_onnx_backend_by_its_own_stages(
         "pair_head",
         "chaining",
     }
-    assert result["accuracy_cost"] == stub
+    cost = result["accuracy_cost"]  # the build's own gate figures
+    assert (
+        cost["refusals"] == [] and cost["pairs"] == 4 and cost["vs_fp32_translation_rmse_mm"] < 1e-3
+    )
     assert result["ceiling"]["peak_precision"] == "fp32"
     assert result["peak_gflops"] == result["ceiling"]["gemm_gflops"]["fp32"]
 

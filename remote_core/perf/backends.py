@@ -7,7 +7,8 @@ Backends (`BACKENDS`):
   fp32 or int8 (`remote_core.perf.onnx_backend`); CPU only.
 * ``auto``: ``torch`` on a GPU, or on a CPU with AMX (torch's bf16 islands on AMX tiles win
   there: 13.3 pairs/s against ONNX Runtime int8's 7.6); elsewhere ONNX Runtime int8 when it
-  passes its accuracy check, else torch fp32. On an AVX-512 BF16 CPU without AMX, torch bf16
+  passes its accuracy gate (`remote_core.perf.int8_gate`), else torch at the ``auto``
+  precision, the gate's reasons logged. On an AVX-512 BF16 CPU without AMX, torch bf16
   is a little faster one pair at a time but int8 wins with two pairs in flight, as the node
   and `remote evaluate` run by default (10.3 against 7.6 pairs/s on an EPYC); on AVX2, issue
   14's feasibility run had ONNX Runtime fp32 slower than torch's cached pair and int8 the
@@ -26,6 +27,7 @@ or ONNX Runtime) at 1 thread and at that count and keeps the faster; a count is 
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
@@ -41,6 +43,7 @@ if TYPE_CHECKING:
 
 BACKENDS = ("auto", "torch", "onnxruntime")
 AUTO_THREADS = "auto"
+_LOG = logging.getLogger(__name__)
 
 
 def check_backend(value: Any) -> str:
@@ -141,11 +144,13 @@ def prepare_backend(
 
     The torch backend returns ``model`` itself (the Tracker prepares its precision); ONNX
     Runtime returns an `OnnxPoseNet` on ``threads`` threads, built for the tracker's
-    ``frame_stride`` and ``crop`` (calibration and the accuracy check). PrecisionError for a
-    backend the device cannot run or a precision the backend cannot run.
+    ``frame_stride`` and ``crop`` (calibration and the accuracy gate). Backend and precision
+    ``auto`` on a CPU build ONNX Runtime at precision ``auto`` (cached with its verdict) and
+    run torch, with a warning naming the gate's reasons, when int8 was refused.
+    PrecisionError for a backend the device cannot run or a precision the backend cannot run.
     """
     from remote_core.models.export import split_refusal
-    from remote_core.perf.onnx_backend import BackendAccuracyError, build_onnx_posenet
+    from remote_core.perf.onnx_backend import build_onnx_posenet
 
     check_backend(backend)
     try:
@@ -169,12 +174,17 @@ def prepare_backend(
             or split_refusal(model) is not None
         ):
             return model, "torch"
-        try:
-            return build_onnx_posenet(
-                model, "int8", threads=threads, frame_stride=frame_stride, crop=crop
-            ), "onnxruntime"
-        except BackendAccuracyError:
-            return model, "torch"
+        built = build_onnx_posenet(
+            model, "auto", threads=threads, frame_stride=frame_stride, crop=crop
+        )
+        if built.inference_precision == "int8":
+            return built, "onnxruntime"
+        refused = (built.accuracy or {}).get("refused_int8", {})
+        _LOG.warning(
+            "backend auto: ONNX Runtime int8 refused by its accuracy gate (%s); running torch",
+            "; ".join(refused.get("refusals", [])) or "no report",
+        )
+        return model, "torch"
     if backend == "torch":
         return model, "torch"
     return build_onnx_posenet(

@@ -11,28 +11,28 @@ Precisions:
 * ``fp32``: the exported graphs as they are (ONNX Runtime's graph optimisations on).
 * ``int8``: post-training static quantisation in QDQ form (``onnxruntime.quantization``):
   per-channel int8 weights and uint8 activations of the convolutions and matrix products,
-  calibrated (min/max) on simulated colon frames (`remote_core.sim`) preprocessed like the
-  tracker's; the pose output layer (F_P's last linear layer and the exp-map after it) stays
-  float32. On a CPU without int8 dot products (no VNNI) activations use 7 bits
-  (``reduce_range``), as the AVX2 u8 x s8 instruction saturates otherwise.
-* ``auto``: int8 when it passes the accuracy check, else fp32.
+  calibrated (min/max) on held-out domain-randomised nasal and colon simulator sequences with
+  the realistic camera, preprocessed like the tracker's (`remote_core.perf.int8_gate`); the
+  pose output layer (F_P's last linear layer and the exp-map after it) stays float32. On a CPU
+  without int8 dot products (no VNNI) activations use 7 bits (``reduce_range``), as the AVX2
+  u8 x s8 instruction saturates otherwise.
+* ``auto``: int8 when it passes the accuracy gate, else fp32 (the reason logged).
 
-Every build measures its accuracy cost (`accuracy_cost`) on a held-out simulated sequence (other
-seeds than the calibration frames): the trajectory chained from the backend's relative poses
-against the one from fp32 torch, in metres and degrees, and the change of ATE against the
-ground truth. A precision whose ATE is more than `MAX_ATE_COST` (2 %) worse than fp32 torch's is
+Every build measures its accuracy cost (`int8_gate.accuracy_cost`) on other held-out
+randomised sequences than the calibration's: the trajectory chained from the backend's relative
+poses against the one from fp32 torch, in metres and degrees, and both against the ground
+truth. An int8 build outside the gate's two-sided bounds on that deviation (`int8_gate`) is
 refused (`BackendAccuracyError`); ``auto`` falls back to fp32.
 """
 
 from __future__ import annotations
 
-import itertools
 import logging
 import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import onnx
@@ -40,29 +40,24 @@ import torch
 from numpy.typing import NDArray
 from torch import Tensor, nn
 
-from remote_core.geometry import vec_to_pose
+from remote_core.frames import CropSpec
 from remote_core.models.export import export_split_onnx
 from remote_core.models.remote import PoseNet
-from remote_core.perf import onnx_cache
+from remote_core.perf import int8_gate, onnx_cache
 from remote_core.perf.cpu import cpu_info, read_cpuinfo
 from remote_core.perf.gemm import native_int8
-
-if TYPE_CHECKING:
-    from remote_core.perf.inference import TrackerNetwork
+from remote_core.perf.int8_gate import accuracy_cost
 
 ONNX_PRECISIONS = ("auto", "fp32", "int8")
-#: Largest accepted relative increase of ATE over fp32 torch's on the held-out sequence.
-MAX_ATE_COST = 0.02
 #: Graph node name prefixes never quantised: the pose output layer and what follows it.
 FLOAT32_NODES = ("/pose_decoder/head/", "/pose_output/")
 #: Operators quantised to int8 (the arithmetic; the rest stays float32).
 QUANTISED_OPS = ("Conv", "MatMul", "Gemm")
-CALIBRATION_SEED = 101
-HELD_OUT_SEEDS = (202, 203)
+_LOG = logging.getLogger(__name__)
 
 
 class BackendAccuracyError(ValueError):
-    """A backend precision whose accuracy cost exceeds `MAX_ATE_COST`."""
+    """An int8 build the accuracy gate refused (`int8_gate.refusals`)."""
 
 
 @dataclass(frozen=True)
@@ -214,44 +209,34 @@ class _Calibration:
         return next(self._feeds, None)
 
 
-def _sim_frames(
-    seed: int, count: int, stride: int, size: tuple[int, int], crop: Any
-) -> tuple[list[Tensor], list[NDArray[np.float64]]]:
-    """Keyframes of a simulated colon sequence as network inputs [1, 3, H, W] and their
-    T_world_cam poses (metres)."""
-    from remote_core.frames import prepare_frame
-    from remote_core.sim import SimConfig, Simulation
-
-    simulation = Simulation(
-        SimConfig(scene="colon", size=(256, 256), seed=seed, frames=(count - 1) * stride + 1)
-    )
-    frames = [simulation.frame(i) for i in range(0, len(simulation), stride)]
-    tensors = [torch.from_numpy(prepare_frame(f.rgb, size, crop))[None] for f in frames]
-    return tensors, [f.pose for f in frames]
-
-
 def _reduce_range() -> bool:
     """7-bit activations: on a CPU without int8 dot products (module doc)."""
     return not native_int8(cpu_info(), read_cpuinfo()[1])
 
 
 def _quantise(
-    encoder: Path, head: Path, names: tuple[str, ...], frames: list[Tensor], folder: Path
+    encoder: Path,
+    head: Path,
+    names: tuple[str, ...],
+    sequences: list[list[Tensor]],
+    folder: Path,
 ) -> tuple[Path, Path]:
-    """int8 QDQ copies of the two graphs, calibrated on ``frames`` (module doc)."""
+    """int8 QDQ copies of the two graphs, calibrated on the frames of ``sequences`` (the
+    encoder on each frame, the pair head on each consecutive pair of one sequence)."""
     import onnxruntime as ort
     from onnxruntime.quantization import QuantFormat, QuantType, quantize_static
 
     float_encoder = ort.InferenceSession(str(encoder), providers=["CPUExecutionProvider"])
-    arrays = [f.numpy() for f in frames]
-    caches = [float_encoder.run(None, {"frame": a}) for a in arrays]
-    encoder_feeds = [{"frame": a} for a in arrays]
-    head_feeds = []
-    for i in range(1, len(arrays)):
-        feed = {"prev": arrays[i - 1], "cur": arrays[i]}
-        feed |= {f"prev_{n}": v for n, v in zip(names, caches[i - 1], strict=True)}
-        feed |= {f"cur_{n}": v for n, v in zip(names, caches[i], strict=True)}
-        head_feeds.append(feed)
+    encoder_feeds, head_feeds = [], []
+    for frames in sequences:
+        arrays = [f.numpy() for f in frames]
+        caches = [float_encoder.run(None, {"frame": a}) for a in arrays]
+        encoder_feeds += [{"frame": a} for a in arrays]
+        for i in range(1, len(arrays)):
+            feed = {"prev": arrays[i - 1], "cur": arrays[i]}
+            feed |= {f"prev_{n}": v for n, v in zip(names, caches[i - 1], strict=True)}
+            feed |= {f"cur_{n}": v for n, v in zip(names, caches[i], strict=True)}
+            head_feeds.append(feed)
     reduce_range = _reduce_range()
     outputs = []
     for source, feeds in ((encoder, encoder_feeds), (head, head_feeds)):
@@ -282,69 +267,13 @@ def _quantise(
     return outputs[0], outputs[1]
 
 
-def _chain(
-    net: TrackerNetwork, frames: list[Tensor], start: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """T_world_cam [N, 4, 4] chained from ``net``'s relative poses over consecutive frames
-    with feature reuse, from ``start``."""
-    poses = [start]
-    cache: Any = None  # the network's own frame cache, opaque here
-    with torch.inference_mode():
-        for prev, cur in itertools.pairwise(frames):
-            vector, cache = net.predict_pair(prev, cur, cache)
-            poses.append(poses[-1] @ vec_to_pose(vector[0].to(torch.float64).numpy()))
-    return np.stack(poses)
-
-
-def accuracy_cost(
-    net: TrackerNetwork,
-    reference: PoseNet,
-    frame_stride: int = 4,
-    crop: Any = None,
-    frames: int = 9,
-) -> dict[str, Any]:
-    """``net``'s pose error against fp32 torch ``reference`` on held-out simulated sequences
-    (`HELD_OUT_SEEDS`, ``frames`` keyframes each, ``frame_stride`` apart).
-
-    Returns metric figures: ``vs_fp32_translation_rmse_mm`` (positions of the two chained
-    trajectories, RMSE, millimetres), ``vs_fp32_rotation_max_deg`` (largest angle between
-    their orientations, degrees), ``ate_fp32_mm`` and ``ate_mm`` (ATE RMSE of each against
-    the ground truth, mm), ``ate_cost`` (``ate_mm / ate_fp32_mm - 1``), ``pairs``.
-    """
-    size = reference.config.input_size
-    reference = reference.to("cpu").eval()
-    sq_diff, sq_ref, sq_net, max_angle, pairs = 0.0, 0.0, 0.0, 0.0, 0
-    for seed in HELD_OUT_SEEDS:
-        tensors, truth = _sim_frames(seed, frames, frame_stride, size, crop)
-        gt = np.stack(truth)
-        ours, theirs = _chain(net, tensors, gt[0]), _chain(reference, tensors, gt[0])
-        sq_diff += float(np.sum((ours[:, :3, 3] - theirs[:, :3, 3]) ** 2))
-        sq_ref += float(np.sum((theirs[:, :3, 3] - gt[:, :3, 3]) ** 2))
-        sq_net += float(np.sum((ours[:, :3, 3] - gt[:, :3, 3]) ** 2))
-        relative = np.einsum("nji,njk->nik", theirs[:, :3, :3], ours[:, :3, :3])
-        cosine = np.clip((np.trace(relative, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0)
-        max_angle = max(max_angle, float(np.degrees(np.arccos(cosine)).max()))
-        pairs += len(tensors) - 1
-    count = pairs + len(HELD_OUT_SEEDS)
-    ate_ref, ate = 1e3 * np.sqrt(sq_ref / count), 1e3 * np.sqrt(sq_net / count)
-    return {
-        "vs_fp32_translation_rmse_mm": round(1e3 * float(np.sqrt(sq_diff / count)), 4),
-        "vs_fp32_rotation_max_deg": round(max_angle, 4),
-        "ate_fp32_mm": round(float(ate_ref), 4),
-        "ate_mm": round(float(ate), 4),
-        "ate_cost": round(float(ate / ate_ref - 1.0), 5) if ate_ref > 0 else 0.0,
-        "pairs": pairs,
-        "held_out_seeds": list(HELD_OUT_SEEDS),
-    }
-
-
 def build_onnx_posenet(
     model: PoseNet,
     precision: str = "auto",
     *,
     threads: int = 1,
     frame_stride: int = 4,
-    crop: Any = None,
+    crop: CropSpec | None = None,
     calibration_frames: int = 8,
     check_accuracy: bool = True,
 ) -> OnnxPoseNet:
@@ -352,9 +281,12 @@ def build_onnx_posenet(
     doc) on ``threads`` intra-op threads.
 
     ``frame_stride`` and ``crop`` are the tracker's (calibration and held-out frames are
-    preprocessed like its input). ``check_accuracy`` measures `accuracy_cost` (for fp32 too,
-    as a report) and refuses int8 above `MAX_ATE_COST`: BackendAccuracyError for an explicit
-    int8, fp32 for ``auto``. ValueError for an unknown precision or a model that does not split
+    preprocessed like its input); ``calibration_frames`` keyframes of each calibration
+    sequence calibrate int8. ``check_accuracy`` measures `accuracy_cost` (for fp32 too, as a
+    report) and refuses an int8 build the gate refuses (`int8_gate.refusals`):
+    BackendAccuracyError naming each bound it breaks for an explicit int8; for ``auto`` a
+    logged warning and fp32, whose report keeps the refused build's under ``refused_int8``.
+    ValueError for an unknown precision or a model that does not split
     into encoder and head. A finished build is kept on disk and reused by the next call with
     the same model and options (`remote_core.perf.onnx_cache`); ``cache_folder`` on the result
     says where (None: caching off or not writable), ``from_cache`` whether it was reused.
@@ -375,6 +307,7 @@ def build_onnx_posenet(
         "calibration_frames": calibration_frames,
         "check_accuracy": check_accuracy,
         "reduce_range": _reduce_range(),
+        "accuracy_gate": int8_gate.GATE_RECIPE,
     }
     key = onnx_cache.build_key(model, recipe)
     entry = onnx_cache.load(root, key)
@@ -384,7 +317,7 @@ def build_onnx_posenet(
                 model, entry.encoder, entry.head, entry.names, entry.precision, threads
             )
         except Exception as exc:  # removed meanwhile, or not a graph ORT loads (its own errors)
-            logging.getLogger(__name__).warning(
+            _LOG.warning(
                 "rebuilding: the cached build %s could not be loaded: %s", entry.folder, exc
             )
         else:
@@ -402,7 +335,7 @@ def _build(
     precision: str,
     threads: int,
     frame_stride: int,
-    crop: Any,
+    crop: CropSpec | None,
     calibration_frames: int,
     check_accuracy: bool,
 ) -> OnnxPoseNet:
@@ -415,22 +348,24 @@ def _build(
             if check_accuracy:
                 net.accuracy = accuracy_cost(net, model, frame_stride, crop)
             return net
-        frames, _poses = _sim_frames(
-            CALIBRATION_SEED, calibration_frames, frame_stride, model.config.input_size, crop
+        sequences = int8_gate.calibration_sequences(
+            model.config.input_size, frame_stride, crop, calibration_frames
         )
-        q_encoder, q_head = _quantise(encoder, head, names, frames, folder)
+        q_encoder, q_head = _quantise(encoder, head, names, sequences, folder)
         quantised = OnnxPoseNet(model, q_encoder, q_head, names, "int8", threads)
     if not check_accuracy:
         return quantised
     quantised.accuracy = accuracy_cost(quantised, model, frame_stride, crop)
-    cost = quantised.accuracy["ate_cost"]
-    if cost <= MAX_ATE_COST:
+    refusals = quantised.accuracy["refusals"]
+    if not refusals:
         return quantised
+    reason = "; ".join(refusals)
     if precision == "int8":
         raise BackendAccuracyError(
-            f"onnxruntime int8: ATE {100 * cost:.1f}% above fp32 torch's on the held-out "
-            f"sequences (limit {100 * MAX_ATE_COST:.0f}%): {quantised.accuracy}"
+            f"onnxruntime int8 refused by its accuracy gate on the held-out simulated "
+            f"sequences: {reason}"
         )
+    _LOG.warning("onnxruntime precision auto: int8 refused (%s); running fp32", reason)
     net.accuracy = accuracy_cost(net, model, frame_stride, crop) | {
         "refused_int8": quantised.accuracy
     }
