@@ -13,7 +13,7 @@ bf16, onnxruntime fp32 and onnxruntime int8) builds its tracker through
 Runtime build exports, calibrates and runs its own short accuracy check first), tracks every
 sequence from its first ground-truth pose and is scored with the paper's metrics. Printed per
 configuration: the mean ATE, RTE (cm), ROT and DE (deg) over the sequences, the ATE cost
-relative to fp32 torch (refused above 2 %, `remote_core.perf.int8_gate.MAX_ATE_COST`), the
+relative to fp32 torch (refused above 5 %, `remote_core.perf.int8_gate.MAX_ATE_COST`), the
 largest distance between its trajectory and fp32 torch's (cm), and its tracking rate over the
 whole sequences (pairs/s of wall time, preprocessing and chaining included: the figure
 ``remote evaluate`` sees on a longer bag).

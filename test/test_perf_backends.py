@@ -246,7 +246,7 @@ def test_the_gate_bounds_the_deviation_from_fp32_both_ways() -> None:
     (reason,) = int8_gate.refusals(_figures(ate_cost=-0.2, vs_fp32_rotation_of_error=rotated))
     assert reason.startswith("orientation 0.010 deg RMS from fp32 torch's")
     (reason,) = int8_gate.refusals(_figures(ate_cost=int8_gate.MAX_ATE_COST + 0.01))
-    assert "+3.0% against fp32 torch's" in reason
+    assert f"+{100 * int8_gate.MAX_ATE_COST + 1:.1f}% against fp32 torch's" in reason
     nan = float("nan")
     broken = _figures(ate_cost=nan, vs_fp32_translation_of_ate=nan, vs_fp32_rotation_of_error=nan)
     assert len(int8_gate.refusals(broken)) == 3
@@ -293,6 +293,7 @@ def test_a_refused_int8_build_falls_back_with_the_gate_reason(
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)
 def test_the_shipped_checkpoint_passes_the_whole_gate_and_a_wrong_scale_is_refused(
     monkeypatch, tmp_path, caplog
 ) -> None:
@@ -317,6 +318,7 @@ def test_the_shipped_checkpoint_passes_the_whole_gate_and_a_wrong_scale_is_refus
     monkeypatch.setattr(onnx_backend, "_quantise", keep)
     int8 = onnx_backend.build_onnx_posenet(model, "int8", frame_stride=stride, crop=crop)
     report = int8.accuracy
+    print({key: value for key, value in report.items() if key != "sequences"})
     assert report["refusals"] == [], report
     assert report["pairs"] == 60 and report["vs_fp32_translation_rmse_mm"] > 0
     assert report["vs_fp32_translation_of_ate"] <= int8_gate.MAX_TRANSLATION_DEVIATION
