@@ -127,13 +127,13 @@ def test_bad_frames_between_valid_ones_cost_no_pose_in_process(checkpoint: Path)
     fed the decodable frames, and count every malformed message by kind."""
     from node_in_process import tracker_node_in_process
 
-    from remote_core.tracker import Tracker
+    from remote_core.tracker_options import load_tracker
 
     stream = build_stream(SIBLING_SLOTS, SIBLING_HEIGHT, SIBLING_WIDTH, 2_000_000_000,
                           33_333_333, rclpy_types())  # fmt: skip
     refused = Counter(outcome_of(msg) for _, msg in stream)
     del refused["track"]
-    offline = Tracker.from_checkpoint(checkpoint, frame_stride=STRIDE)
+    offline = load_tracker(checkpoint, frame_stride=STRIDE).tracker
     answers = [offline.push(msg_image.image_to_frame(msg), stamp_to_ns(msg.header.stamp))
                for _, msg in stream if outcome_of(msg) == "track"]  # fmt: skip
     expected = [(a.stamp_ns, a.pose) for a in answers if a is not None and a.is_estimate]

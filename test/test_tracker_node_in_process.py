@@ -20,7 +20,7 @@ from msg_bridge.pose import matrix_to_pose_stamped, pose_to_matrix
 from msg_bridge.stamp import stamp_to_ns
 from msg_bridge.types import rclpy_types
 from remote_core.geometry import make_pose, quat_to_rot
-from remote_core.tracker import Tracker
+from remote_core.tracker_options import load_tracker
 from remote_ros.testing.frame_publisher import synthetic_frame
 from remote_ros.testing.node_harness import NODE, NodeLink, tiny_checkpoint
 
@@ -42,7 +42,7 @@ def _frames(count: int) -> list[tuple[np.ndarray, int]]:
 
 
 def _offline(checkpoint: Path, frames, **options) -> list[tuple[int, np.ndarray]]:
-    tracker = Tracker.from_checkpoint(checkpoint, **options)
+    tracker = load_tracker(checkpoint, **options).tracker
     answers = [tracker.push(rgb, stamp) for rgb, stamp in frames]
     return [(a.stamp_ns, a.pose) for a in answers if a is not None and a.is_estimate]
 

@@ -21,7 +21,6 @@ from remote_core.frames import check_frame, parse_crop_words, prepare_frame, res
 from remote_core.geometry import pose_to_vec
 from remote_core.models import build_model, get_config
 from remote_core.models.checkpoint import load_checkpoint, save_checkpoint
-from remote_core.tracker import Tracker
 from remote_core.tracker_options import TrackerOptions, load_tracker
 from remote_core.train.sources import simulate_sequence
 from remote_core.tum import read_tum
@@ -93,14 +92,14 @@ def test_bad_values_name_the_option_and_its_source(metadata, overrides, message)
 
 def test_checkpoint_metadata_reaches_the_tracker(model, tmp_path) -> None:
     path = save_checkpoint(tmp_path / "c.pt", model, {"frame_stride": 2, "crop": "center"})
-    tracker = Tracker.from_checkpoint(path, precision="fp32")
+    tracker = load_tracker(path, precision="fp32").tracker
     assert (tracker.frame_stride, tracker.crop, tracker.precision) == (2, "center", "fp32")
     loaded = load_tracker(path, frame_stride=5, precision="fp32")
     assert loaded.tracker.frame_stride == 5 and loaded.options.sources["crop"] == "checkpoint"
     assert loaded.metadata["crop"] == "center"
     bad = save_checkpoint(tmp_path / "bad.pt", model, {"crop": [0, 0, 8]})
     with pytest.raises(ValueError, match=f"checkpoint {bad} metadata crop"):
-        Tracker.from_checkpoint(bad)
+        load_tracker(bad)
 
 
 def test_an_input_size_override_runs_the_checkpoints_weights_at_that_size(model, tmp_path) -> None:
@@ -236,9 +235,9 @@ def test_node_over_dds_equals_remote_evaluate_with_a_cropped_checkpoint(
         # The same frames tracked whole must give other network poses, else the test proves
         # nothing (fusion off: the fused chain shrinks a random network's motion to the prior).
         def raw_poses(crop: str | None) -> list[np.ndarray]:
-            raw = Tracker.from_checkpoint(
+            raw = load_tracker(
                 checkpoint, crop=crop, precision="fp32", initial_pose=seq.poses[0], fusion=False
-            )
+            ).tracker
             frames = ((seq.frame(i), stamp) for i, stamp in enumerate(seq.stamps_ns.tolist()))
             return [a.pose for a in raw.run(frames) if a.is_estimate]
 
