@@ -22,6 +22,12 @@ tracker asks for is not the scheduled one: the waiting results are dropped, that
 the spot and the schedule is forked anew from the tracker. An error the schedule meets (a frame
 that is no image) is raised when the tracker itself reaches that frame, as without workers.
 
+Each frame is preprocessed once: the schedule's network input for a frame (`Tracker.last_input`)
+is what the tracker is given for it, and once a waiting frame has it, its native RGB is let go
+(only its shape is kept). No wait is unbounded: a pair that does not finish within ``wait_s``
+raises `PairTimeout` naming it. A dropped pair's error is logged and counted
+(`PairsInFlight.dropped_errors`), never lost.
+
 `PairsInFlight` is the same for a live stream, one frame at a time: the tracker node feeds
 each frame as it arrives and publishes each answer as soon as its pair is done (in order), so a
 second core runs the next keyframe's pair while the first is still busy. `answers` is its
@@ -31,9 +37,11 @@ offline loop. Used by ``remote evaluate --workers``, ``remote bench`` and the tr
 
 from __future__ import annotations
 
-from collections import deque
+import logging
+from collections import Counter, deque
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import CancelledError, Future, ThreadPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Generic, TypeVar, cast
@@ -43,6 +51,7 @@ import torch
 from numpy.typing import NDArray
 from torch import Tensor
 
+from remote_core.frames import FrameError
 from remote_core.geometry import pose_to_vec
 from remote_core.tracker import TrackedPose, Tracker
 
@@ -52,6 +61,16 @@ if TYPE_CHECKING:
 Tag = TypeVar("Tag")
 
 _NO_MOTION = torch.from_numpy(pose_to_vec(np.eye(4))).to(torch.float32)[None]
+_LOG = logging.getLogger(__name__)
+_NO_PIXEL = np.zeros(3, np.uint8)
+WAIT_S = 120.0
+"""Default of how long (s) any wait for a pair may take before `PairTimeout` (a pair takes
+well under a second on the CPUs measured; this only turns a stuck worker into an error)."""
+
+
+class PairTimeout(RuntimeError):
+    """A keyframe pair (or the encoding handed to it) did not finish in time: a worker is
+    stuck. The message names the pair's stamps and the limit."""
 
 
 def answers(
@@ -72,7 +91,7 @@ def answers(
     with PairsInFlight[int](tracker, workers, depth=workers + 1) as pairs:
         for position, (rgb, stamp_ns) in enumerate(frames):
             pairs.push(rgb, stamp_ns, position)
-            while pairs.over_depth() or pairs.waiting > pairs.max_frames:
+            while pairs.must_take():
                 yield from _given(pairs.take_oldest())
         while pairs.waiting:
             yield from _given(pairs.take_oldest())
@@ -97,12 +116,21 @@ def _given(answer: tuple[int, TrackedPose | None]) -> Iterator[tuple[int, Tracke
 @dataclass
 class _Pair:
     """One scheduled pair: its two preprocessed frames, the new frame's encoding (set by the
-    worker as soon as it has it) and the worker's ``(pose [1, 7], encoding)``."""
+    worker as soon as it has it, or cancelled with the pair) and the worker's ``(pose [1, 7],
+    encoding)``."""
 
     prev: Tensor
     cur: Tensor
+    stamps: str
+    """``"anchor stamp -> frame stamp ns"``, for messages."""
     cur_cache: Future[Any] = field(default_factory=Future)
     result: Future[tuple[Tensor, Any]] | None = None
+
+    def on_result_done(self, result: Future[tuple[Tensor, Any]]) -> None:
+        """A pair cancelled before a worker ran it (even one a worker had already dequeued)
+        never sets its encoding: cancel that too, so the next pair does not wait for it."""
+        if result.cancelled():
+            self.cur_cache.cancel()
 
 
 class _ScheduleNet:
@@ -121,20 +149,26 @@ class _ScheduleNet:
 class _WorkerResults:
     """The tracker's network during a pipelined run: the scheduled pairs' results, in order."""
 
-    def __init__(self, net: Any, workers: int, on_done: Callable[[], None] | None) -> None:
+    def __init__(
+        self, net: Any, workers: int, on_done: Callable[[], None] | None, wait_s: float
+    ) -> None:
         self.net = net
         self.pool = ThreadPoolExecutor(workers, thread_name_prefix="pair")
         self.queue: deque[_Pair] = deque()
         self.diverged = False
         self.on_done = on_done
+        self.wait_s = wait_s
+        self.dropped_errors: Counter[str] = Counter()
+        self.last_dropped_error = ""
 
-    def submit(self, prev: Tensor, cur: Tensor) -> _Pair:
+    def submit(self, prev: Tensor, cur: Tensor, stamps: str) -> _Pair:
         """Schedule the pair prev -> cur; the previous pair's new frame, if it is ``prev``,
         hands its encoding on."""
         before = self.queue[-1] if self.queue else None
         handed = before.cur_cache if before is not None and before.cur is prev else None
-        pair = _Pair(prev, cur)
+        pair = _Pair(prev, cur, stamps)
         pair.result = self.pool.submit(self._work, pair, handed)
+        pair.result.add_done_callback(pair.on_result_done)
         if self.on_done is not None:
             on_done = self.on_done
             pair.result.add_done_callback(lambda _result: on_done())
@@ -149,8 +183,21 @@ class _WorkerResults:
                 pair.cur_cache.set_exception(exc)
                 raise
             pair.cur_cache.set_result(cur_cache)
-            prev_cache = self.net.encode_frame(pair.prev) if handed is None else handed.result()
+            if handed is None:
+                prev_cache = self.net.encode_frame(pair.prev)
+            else:
+                prev_cache = self._wait(handed, pair, "the anchor's encoding for")
             return self.net.pair_head(pair.prev, pair.cur, prev_cache, cur_cache), cur_cache
+
+    def _wait(self, future: Future[Any], pair: _Pair, what: str) -> Any:
+        """``future.result()`` within ``wait_s``, else `PairTimeout` naming ``pair``."""
+        try:
+            return future.result(timeout=self.wait_s)
+        except FutureTimeout:
+            raise PairTimeout(
+                f"{what} pair {pair.stamps} not done within {self.wait_s:g} s: a pair worker "
+                "is stuck"
+            ) from None
 
     def predict_pair(self, prev: Tensor, cur: Tensor, prev_cache: Any = None) -> tuple[Tensor, Any]:
         """What the tracker's ``predict_pair`` call gets: the next scheduled result when it is
@@ -160,21 +207,37 @@ class _WorkerResults:
             if torch.equal(pair.prev, prev) and torch.equal(pair.cur, cur):
                 self.queue.popleft()
                 assert pair.result is not None
-                return pair.result.result()
+                return self._wait(pair.result, pair, "the result of")
         self.diverged = True
         self.drop()
         return self.net.predict_pair(prev, cur, prev_cache)
 
     def drop(self) -> None:
-        """Forget every scheduled pair (waiting ones cancelled, running ones finished)."""
-        for pair in self.queue:
+        """Forget every scheduled pair: waiting ones cancelled, running ones finished (each
+        within ``wait_s``); a dropped pair's error is logged and counted by its class name."""
+        queue, self.queue = self.queue, deque()
+        for pair in queue:
             assert pair.result is not None
             pair.result.cancel()
-        for pair in self.queue:
+        for pair in queue:
             assert pair.result is not None
-            if not pair.result.cancelled():
-                pair.result.exception()
-        self.queue.clear()
+            if pair.result.cancelled():
+                continue
+            try:
+                error = pair.result.exception(timeout=self.wait_s)
+            except FutureTimeout:
+                error = PairTimeout(
+                    f"dropped pair {pair.stamps} not done within {self.wait_s:g} s: a pair "
+                    "worker is stuck"
+                )
+            if error is not None and not isinstance(error, CancelledError):
+                self._count_dropped(pair, error)
+
+    def _count_dropped(self, pair: _Pair, error: BaseException) -> None:
+        kind = type(error).__name__
+        self.dropped_errors[kind] += 1
+        self.last_dropped_error = f"{kind}: {error}"
+        _LOG.warning("a dropped keyframe pair %s had failed: %s: %s", pair.stamps, kind, error)
 
 
 def _as_network(stand_in: _ScheduleNet | _WorkerResults) -> TrackerNetwork:
@@ -204,16 +267,34 @@ class _Waiting(Generic[Tag]):
     """A frame pushed to the schedule, not yet through the tracker."""
 
     tag: Tag
-    rgb: NDArray[np.uint8]
+    rgb: NDArray[np.uint8] | None
+    """The native frame, until the schedule made its network input (then None)."""
+    shape: tuple[int, ...]
+    """The native frame's shape."""
     stamp_ns: int
-    planned: bool
+    planned: bool = False
     """False when the schedule's push raised (the tracker will raise it itself)."""
-    pairs: list[_Pair]
+    pairs: list[_Pair] = field(default_factory=list)
     """The pairs the schedule asked for at this frame (none between keyframes)."""
+    prepared: Tensor | None = None
+    """The frame's network input, once the schedule made it."""
 
     def ready(self) -> bool:
         """True when the tracker can take this frame without waiting for a worker."""
         return all(p.result is not None and p.result.done() for p in self.pairs)
+
+    def frame(self) -> Any:
+        """The native frame, or once it is let go an array of its shape holding no pixels
+        (all the tracker reads of a frame whose network input it is given)."""
+        if self.rgb is not None:
+            return self.rgb
+        return np.broadcast_to(_NO_PIXEL, self.shape)
+
+    def held_bytes(self) -> int:
+        """Bytes of pixels this frame keeps (native RGB or network input)."""
+        native = 0 if self.rgb is None else self.rgb.nbytes
+        prepared = 0 if self.prepared is None else self.prepared.nbytes
+        return native + prepared
 
 
 class PairsInFlight(Generic[Tag]):
@@ -224,7 +305,10 @@ class PairsInFlight(Generic[Tag]):
     ``push`` schedules a frame and returns at once; ``take_oldest`` gives the oldest frame's
     answer, waiting for its pair unless `oldest_ready`: answers come in the order pushed.
     ``depth`` is the number of scheduled pairs `over_depth` allows (default ``workers``: one
-    per worker, so no pair waits for a thread). ``on_done`` is called (on a worker thread) when
+    per worker, so no pair waits for a thread); `must_take` also bounds the waiting frames by
+    ``max_frames``, so the pixels held stay within ``max_frames`` native frames whatever the
+    frames are (`held_bytes`). ``wait_s`` bounds every wait for a pair (`PairTimeout`).
+    ``on_done`` is called (on a worker thread) when
     any pair is done, so a caller waiting for frames can wake up. While it is open the
     tracker's network is replaced and each engine runs one thread; ``close`` (or the ``with``
     block's end) restores both. After changing the tracker (``reset``, its frame check), call
@@ -237,6 +321,7 @@ class PairsInFlight(Generic[Tag]):
         workers: int,
         depth: int | None = None,
         on_done: Callable[[], None] | None = None,
+        wait_s: float = WAIT_S,
     ) -> None:
         if workers < 2:
             raise ValueError(f"PairsInFlight: workers must be >= 2, got {workers}")
@@ -249,7 +334,7 @@ class PairsInFlight(Generic[Tag]):
         self.depth = workers if depth is None else depth
         self.max_frames = self.depth * (tracker.frame_stride + 2) + 1
         """Frames the tracker may be behind by (frames between keyframes included)."""
-        self._results = _WorkerResults(self.net, workers, on_done)
+        self._results = _WorkerResults(self.net, workers, on_done, wait_s)
         self._waiting: deque[_Waiting[Tag]] = deque()
         self._schedule = _ScheduleNet()
         self._fork = tracker.fork(_as_network(self._schedule))
@@ -279,6 +364,26 @@ class PairsInFlight(Generic[Tag]):
         """True when more than ``depth`` scheduled pairs wait for the tracker."""
         return len(self._results.queue) > self.depth
 
+    def must_take(self) -> bool:
+        """True when the caller must take the oldest answer before pushing another frame:
+        `over_depth`, or more than ``max_frames`` frames waiting."""
+        return self.over_depth() or self.waiting > self.max_frames
+
+    def held_bytes(self) -> int:
+        """Bytes of frame pixels the waiting frames hold (native RGB or network input)."""
+        return sum(frame.held_bytes() for frame in self._waiting)
+
+    @property
+    def dropped_errors(self) -> Counter[str]:
+        """Errors of pairs that were dropped before the tracker took them (a schedule that
+        went astray, a reset), by exception class name; each is also logged."""
+        return self._results.dropped_errors
+
+    @property
+    def last_dropped_error(self) -> str:
+        """``"Class: message"`` of the last dropped pair's error ("" before the first)."""
+        return self._results.last_dropped_error
+
     def observe_stamp(self, stamp_ns: int) -> None:
         """`Tracker.observe_stamp` for the tracker and its schedule (thread-safe)."""
         self.tracker.observe_stamp(stamp_ns)
@@ -287,7 +392,10 @@ class PairsInFlight(Generic[Tag]):
     def push(self, rgb: NDArray[np.uint8], stamp_ns: int, tag: Tag) -> None:
         """Schedule one frame (HxWx3 uint8 RGB, stamp ns): its pair, if it makes one, starts
         on a free worker."""
-        self._waiting.append(_Waiting(tag, rgb, stamp_ns, *self._plan(rgb, stamp_ns)))
+        shape = rgb.shape if isinstance(rgb, np.ndarray) else ()
+        frame = _Waiting(tag, rgb, shape, stamp_ns)
+        self._plan(frame)
+        self._waiting.append(frame)
 
     @property
     def oldest_tag(self) -> Tag:
@@ -304,7 +412,7 @@ class PairsInFlight(Generic[Tag]):
         tracker left it (an output that was not finite, a frame the schedule failed on)."""
         frame = self._waiting.popleft()
         try:
-            answer = self.tracker.push(frame.rgb, frame.stamp_ns)
+            answer = self.tracker.push(frame.frame(), frame.stamp_ns, frame.prepared)
         finally:
             if self._results.diverged or not frame.planned:
                 self.restart_schedule()
@@ -318,16 +426,26 @@ class PairsInFlight(Generic[Tag]):
         self._schedule = _ScheduleNet()
         self._fork = self.tracker.fork(_as_network(self._schedule))
         for frame in self._waiting:
-            frame.planned, frame.pairs = self._plan(frame.rgb, frame.stamp_ns)
+            self._plan(frame)
 
-    def _plan(self, rgb: NDArray[np.uint8], stamp_ns: int) -> tuple[bool, list[_Pair]]:
-        """Push one frame through the schedule fork and submit the pairs it asked for; False
-        when the push raised."""
+    def _plan(self, frame: _Waiting[Tag]) -> None:
+        """Push one frame through the schedule fork and submit the pairs it asked for; keep
+        its network input (and let its native RGB go). ``planned`` False when the push raised
+        FrameError (the frame is no image: the tracker raises it for that frame); any other
+        error is raised, and the schedule forked anew at the next `take_oldest`."""
+        anchor_ns = self._fork.anchor_stamp_ns
         try:
-            self._fork.push(rgb, stamp_ns)
+            self._fork.push(frame.frame(), frame.stamp_ns, frame.prepared)
+        except FrameError:
+            frame.planned, frame.pairs = False, []
+            return
         except Exception:
-            self._schedule.asked.clear()
-            return False, []
-        pairs = [self._results.submit(prev, cur) for prev, cur in self._schedule.asked]
-        self._schedule.asked.clear()
-        return True, pairs
+            self._results.diverged = True
+            raise
+        finally:
+            asked, self._schedule.asked = self._schedule.asked, []
+        stamps = f"{anchor_ns} -> {frame.stamp_ns} ns"
+        frame.planned = True
+        frame.pairs = [self._results.submit(prev, cur, stamps) for prev, cur in asked]
+        if self._fork.last_input is not None:
+            frame.prepared, frame.rgb = self._fork.last_input, None

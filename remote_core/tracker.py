@@ -311,6 +311,7 @@ class Tracker:
         self._held_shape: tuple[int, int] | None = None
         self._chain_length = 0
         self._periods.restart()
+        self.last_input: torch.Tensor | None = None
 
     def set_pose(self, pose: ArrayLike) -> None:
         """Set the current pose: the anchor frame is at ``pose`` and chaining continues from it."""
@@ -326,11 +327,18 @@ class Tracker:
         twin._pose = self._pose.copy()
         return twin
 
-    def push(self, rgb: NDArray[np.uint8], stamp_ns: int) -> TrackedPose | None:
+    def push(
+        self, rgb: NDArray[np.uint8], stamp_ns: int, prepared: torch.Tensor | None = None
+    ) -> TrackedPose | None:
         """Take one frame (HxWx3 uint8 RGB, stamp in integer ns); None for a frame between
         keyframes, else what the tracker did (module docstring). Raises FrameError for a frame
-        that is no HxWx3 uint8 array or that the crop does not fit."""
+        that is no HxWx3 uint8 array or that the crop does not fit.
+
+        ``prepared``: the frame's network input [1, 3, H, W] as this tracker or a fork made it
+        (`last_input`); given, the frame is not preprocessed again (only ``rgb``'s shape is
+        read). `last_input` is the input this push made or took (None: it did not need one)."""
         started = time.perf_counter()
+        self.last_input = None
         check_frame(rgb, self.crop)
         stamp_ns = int(stamp_ns)
         self._periods.observe(stamp_ns)
@@ -370,13 +378,18 @@ class Tracker:
         if anchor is not None and not resized and (span is None or span < self._keyframe_span):
             return None
 
-        image = prepare_frame(rgb, self.input_size, self.crop)
+        if prepared is None:
+            image = prepare_frame(rgb, self.input_size, self.crop)
+            prepared = torch.from_numpy(image)[None].to(self.device)
+        else:
+            image = prepared[0].to("cpu").numpy()
+        self.last_input = prepared
         problem = self.frame_check.problem(image)
         if problem is not None:
             if resized:
                 self._anchor = None  # the confirmed new size can no longer pair with it
             return self._reject(stamp_ns, started, *problem)
-        frame = _Anchor(stamp_ns, native_shape, torch.from_numpy(image)[None].to(self.device))
+        frame = _Anchor(stamp_ns, native_shape, prepared)
         if step.verdict is StampVerdict.JUMPED:
             detail = (
                 f"time jumped {step.jump_ns * 1e-9:+.3f} s (confirmed by the next frame): "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -10,10 +11,11 @@ import pytest
 import torch
 from torch import Tensor, nn
 
-from remote_core.frames import FrameError, prepare_frame
+from remote_core import tracker as tracker_module
+from remote_core.frames import FrameCheck, FrameError, prepare_frame
 from remote_core.models.export import export_split_onnx
 from remote_core.perf.onnx_backend import OnnxPoseNet
-from remote_core.pipeline import PairsInFlight, answers
+from remote_core.pipeline import PairsInFlight, PairTimeout, answers
 from remote_core.tracker import Tracker, TrackState
 from remote_ros.testing.frame_publisher import synthetic_frame
 
@@ -178,7 +180,7 @@ def _live(tracker: Tracker, stream, workers: int, reset_at: int | None = None, o
                 tracker.reset()
                 pairs.restart_schedule()
             pairs.push(rgb, stamp_ns, position)
-            while pairs.over_depth():
+            while pairs.must_take():
                 take(pairs)
             while pairs.oldest_ready():
                 take(pairs)
@@ -248,3 +250,236 @@ def test_live_pairs_overlap_on_two_workers(model) -> None:
     expected = _one_by_one(_tracker(model), stream)
     _assert_same_live(_live(_tracker(_Slow(model)), stream, 2), expected)
     assert overlapped == [True]
+
+
+def test_a_pair_cancelled_after_its_worker_dequeued_it_does_not_hang(model, monkeypatch) -> None:
+    """Review item 1: a worker holds the first pair between taking it off the pool's queue and
+    marking it running; the next pair waits for its encoding. Dropping both then finishes (the
+    cancelled pair cancels its encoding) and the answers are still one push at a time's."""
+    from concurrent.futures import thread as pool_thread
+
+    original_run = pool_thread._WorkItem.run
+    dequeued, release = threading.Event(), threading.Event()
+    held: list[object] = []
+
+    def run(item) -> None:
+        if not held and threading.current_thread().name.startswith("pair"):
+            held.append(item)
+            dequeued.set()
+            release.wait(30.0)
+        original_run(item)
+
+    monkeypatch.setattr(pool_thread._WorkItem, "run", run)
+    stream = _stream(8)
+    expected = _one_by_one(_tracker(model), stream)
+    tracker = _tracker(model)
+    got = []
+    with PairsInFlight[int](tracker, 2) as pairs:
+        for position, (rgb, stamp_ns) in enumerate(stream[:5]):
+            pairs.push(rgb, stamp_ns, position)
+        first, second = pairs._results.queue
+        assert dequeued.wait(30.0)
+        assert _wait_for(second.result.running)  # it waits for the first pair's encoding
+        dropped = threading.Event()
+        dropper = threading.Thread(
+            target=lambda: (pairs.restart_schedule(), dropped.set()), daemon=True
+        )
+        dropper.start()
+        finished = dropped.wait(20.0)
+        if not finished:  # unstick the workers before failing
+            first.cur_cache.set_exception(RuntimeError("test: never set"))
+        release.set()
+        assert finished, "drop() hung on a pair cancelled in the worker's window"
+        assert first.result.cancelled() and first.cur_cache.cancelled()
+        assert not pairs.dropped_errors  # a cancellation is no error
+        for position, (rgb, stamp_ns) in enumerate(stream[5:], start=5):
+            pairs.push(rgb, stamp_ns, position)
+        while pairs.waiting:
+            tag, answer = pairs.take_oldest()
+            got.append((tag, None if answer is None else _summary(answer)))
+    _assert_same_live(got, expected)
+
+
+def _wait_for(condition, timeout_s: float = 30.0) -> bool:
+    """Poll ``condition`` until it holds or ``timeout_s`` passes (a bound, not a timing)."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.005)
+    return True
+
+
+def test_a_stuck_pair_raises_a_timeout_naming_it(model) -> None:
+    release = threading.Event()
+
+    class _Stuck(_WatchedNet):
+        def pair_head(self, prev, cur, prev_cache, cur_cache):
+            release.wait(30.0)
+            return super().pair_head(prev, cur, prev_cache, cur_cache)
+
+    stream = _stream(4)
+    try:
+        with PairsInFlight[int](_tracker(_Stuck(model)), 2, wait_s=0.2) as pairs:
+            for position, (rgb, stamp_ns) in enumerate(stream[:3]):
+                pairs.push(rgb, stamp_ns, position)
+            assert pairs.take_oldest()[1].state is TrackState.INITIALIZED
+            assert pairs.take_oldest()[1] is None
+            with pytest.raises(PairTimeout, match=rf"0 -> {2 * PERIOD} ns not done within 0.2 s"):
+                pairs.take_oldest()
+            release.set()
+    finally:
+        release.set()
+
+
+def test_a_dropped_pairs_error_is_counted_and_logged(model, caplog) -> None:
+    """Review item 5: a pair that failed and was dropped by a restart is not lost."""
+
+    class _Failing(_WatchedNet):
+        def pair_head(self, prev, cur, prev_cache, cur_cache):
+            raise RuntimeError("head failed on purpose")
+
+    stream = _stream(4)
+    with PairsInFlight[int](_tracker(_Failing(model)), 2) as pairs:
+        for position, (rgb, stamp_ns) in enumerate(stream[:3]):
+            pairs.push(rgb, stamp_ns, position)
+        (pair,) = pairs._results.queue
+        assert _wait_for(pair.result.done)
+        with caplog.at_level("WARNING", logger="remote_core.pipeline"):
+            pairs.restart_schedule()  # as a reset does: the failed pair is dropped
+        assert pairs.dropped_errors == {"RuntimeError": 1}
+        assert pairs.last_dropped_error == "RuntimeError: head failed on purpose"
+        assert "head failed on purpose" in caplog.text and f"0 -> {2 * PERIOD} ns" in caplog.text
+
+
+def test_only_a_frame_error_in_the_schedule_waits_for_the_tracker(model) -> None:
+    """Review item 5: a frame that is no image raises at its turn (tested above); any other
+    error of the schedule's push is raised by push itself, and the schedule starts over."""
+
+    class _BrokenOnce(FrameCheck):
+        broken = True
+
+        def problem(self, image):
+            if self.broken:
+                self.broken = False
+                raise RuntimeError("frame check failed on purpose")
+            return super().problem(image)
+
+    stream = _stream(10)
+    expected = _one_by_one(_tracker(model), stream)
+    tracker = _tracker(model)
+    tracker.frame_check = _BrokenOnce()
+    got = []
+    with PairsInFlight[int](tracker, 2) as pairs:
+        with pytest.raises(RuntimeError, match="frame check failed on purpose"):
+            pairs.push(*stream[0], 0)
+        for position, (rgb, stamp_ns) in enumerate(stream):
+            pairs.push(rgb, stamp_ns, position)
+            while pairs.must_take():
+                tag, answer = pairs.take_oldest()
+                got.append((tag, None if answer is None else _summary(answer)))
+        while pairs.waiting:
+            tag, answer = pairs.take_oldest()
+            got.append((tag, None if answer is None else _summary(answer)))
+    _assert_same_live(got, expected)
+
+
+def test_each_frame_is_preprocessed_once(model, monkeypatch) -> None:
+    """Review item 4: the tracker takes the schedule's network input for each frame."""
+    calls = []
+    real_prepare = tracker_module.prepare_frame
+
+    def counted(*args, **kwargs):
+        calls.append(threading.current_thread().name)
+        return real_prepare(*args, **kwargs)
+
+    monkeypatch.setattr(tracker_module, "prepare_frame", counted)
+    stream = _stream()
+    expected = _collect(_tracker(model), stream, workers=1)
+    one_at_a_time = len(calls)
+    assert one_at_a_time > len(expected) // 2
+    calls.clear()
+    _assert_same(_collect(_tracker(model), stream, workers=2), expected)
+    assert len(calls) == one_at_a_time
+
+
+def test_waiting_frames_are_bounded_by_max_frames_and_hold_no_native_pixels_once_prepared(
+    model,
+) -> None:
+    """Review item 4: the first pair is held back while the lens is covered (frames that make
+    no pair); the caller's `must_take` keeps the waiting frames within ``max_frames``, and a
+    frame the schedule preprocessed keeps its network input, not its native RGB."""
+    release = threading.Event()
+
+    class _Held(_WatchedNet):
+        def pair_head(self, prev, cur, prev_cache, cur_cache):
+            release.wait(30.0)
+            return super().pair_head(prev, cur, prev_cache, cur_cache)
+
+    height, width = 240, 320
+    native = height * width * 3
+    frames = [synthetic_frame(i, height, width) for i in range(3)]
+    frames += [np.zeros((height, width, 3), np.uint8)] * 60  # lens covered
+    stream = [(rgb, i * PERIOD) for i, rgb in enumerate(frames)]
+    expected = _one_by_one(_tracker(model), stream)
+    most_waiting = most_bytes = 0
+    got = []
+    try:
+        with PairsInFlight[int](_tracker(_Held(model)), 2) as pairs:
+            for position, (rgb, stamp_ns) in enumerate(stream):
+                pairs.push(rgb, stamp_ns, position)
+                most_waiting = max(most_waiting, pairs.waiting)
+                most_bytes = max(most_bytes, pairs.held_bytes())
+                while pairs.must_take():
+                    release.set()
+                    tag, answer = pairs.take_oldest()
+                    got.append((tag, None if answer is None else _summary(answer)))
+            release.set()
+            while pairs.waiting:
+                tag, answer = pairs.take_oldest()
+                got.append((tag, None if answer is None else _summary(answer)))
+            max_frames = pairs.max_frames
+    finally:
+        release.set()
+    _assert_same_live(got, expected)
+    assert most_waiting == max_frames + 1 < len(stream)
+    prepared = 3 * SIZE * SIZE * 4
+    # At most the frames between keyframes keep native pixels; the rest only their input.
+    assert most_bytes <= STRIDE * native + (max_frames + 1) * prepared
+
+
+@pytest.mark.parametrize("observed_ahead", [False, True], ids=["offline", "node-like"])
+def test_pairs_in_flight_with_an_estimated_frame_period(model, observed_ahead: bool) -> None:
+    """Review item 7: no fixed period (the node's default): the tracker and its schedule
+    estimate it from the stamps. Node-like, every stamp is observed at receipt, ahead of the
+    push, as the node's image callback does (`PairsInFlight.observe_stamp`)."""
+    stream = _stream()
+
+    def tracker(net) -> Tracker:
+        return Tracker(net, frame_stride=STRIDE, precision="fp32")
+
+    reference = tracker(model)
+    expected = []
+    for position, (rgb, stamp_ns) in enumerate(stream):
+        if observed_ahead:
+            reference.observe_stamp(stamp_ns)
+        answer = reference.push(rgb, stamp_ns)
+        expected.append((position, None if answer is None else _summary(answer)))
+    assert reference.frame_period_ns == PERIOD
+    states = {a[0] for _, a in expected if a is not None}
+    assert {"initialized", "tracking", "reanchored"} <= states
+    net = _WatchedNet(model)
+    got = []
+    with PairsInFlight[int](tracker(net), 2) as pairs:
+        for position, (rgb, stamp_ns) in enumerate(stream):
+            if observed_ahead:
+                pairs.observe_stamp(stamp_ns)
+            pairs.push(rgb, stamp_ns, position)
+            while pairs.must_take():
+                tag, answer = pairs.take_oldest()
+                got.append((tag, None if answer is None else _summary(answer)))
+        while pairs.waiting:
+            tag, answer = pairs.take_oldest()
+            got.append((tag, None if answer is None else _summary(answer)))
+    _assert_same_live(got, expected)
+    assert net.whole_pairs == 0 and len(net.head_threads) >= 10
