@@ -240,6 +240,10 @@ class _WorkerResults:
         _LOG.warning("a dropped keyframe pair %s had failed: %s: %s", pair.stamps, kind, error)
 
 
+def _done(pair: _Pair) -> bool:
+    return pair.result is not None and pair.result.done()
+
+
 def _as_network(stand_in: _ScheduleNet | _WorkerResults) -> TrackerNetwork:
     """A stand-in typed as the network it replaces: the tracker (with ``reuse_features``) only
     calls ``predict_pair``, which both stand-ins have."""
@@ -370,8 +374,15 @@ class PairsInFlight(Generic[Tag]):
         return self.over_depth() or self.waiting > self.max_frames
 
     def held_bytes(self) -> int:
-        """Bytes of frame pixels the waiting frames hold (native RGB or network input)."""
-        return sum(frame.held_bytes() for frame in self._waiting)
+        """Bytes of frame pixels the waiting frames hold (native RGB or network input); safe
+        to read from another thread."""
+        return sum(frame.held_bytes() for frame in tuple(self._waiting))
+
+    @property
+    def busy(self) -> int:
+        """Scheduled pairs not done yet (running or waiting for a worker); safe to read from
+        another thread."""
+        return sum(1 for pair in tuple(self._results.queue) if not _done(pair))
 
     @property
     def dropped_errors(self) -> Counter[str]:

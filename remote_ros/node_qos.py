@@ -51,3 +51,6 @@ OUTPUT_QOS = QoSProfile(
 )
 """~/pose, ~/path, ~/odom, /diagnostics: reliable, volatile, keep last 10 (rclpy's default
 profile, spelled out: a reliable writer reaches reliable and best-effort readers alike)."""
+
+CAMERA_INFO_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+"""The camera_info subscription: only the newest message matters."""

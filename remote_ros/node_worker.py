@@ -8,11 +8,13 @@ worker is. ``poke`` wakes the worker without a message (a keyframe pair in fligh
 
 from __future__ import annotations
 
+import logging
 import threading
 from collections.abc import Callable
 from typing import Generic, TypeVar
 
 Item = TypeVar("Item")
+_LOG = logging.getLogger(__name__)
 
 
 class LatestSlot(Generic[Item]):
@@ -66,14 +68,22 @@ class SlotWorker(Generic[Item]):
     """One thread that calls ``handle(item)`` for each item it takes from ``slot``, and
     ``handle(None)`` after a poke that brought none.
 
-    ``handle`` must not raise: the node catches and counts its errors per message.
+    An exception from ``handle`` never ends the thread: it goes to ``on_error`` (default: logged
+    with its traceback) and the next item is taken.
     """
 
     def __init__(
-        self, slot: LatestSlot[Item], handle: Callable[[Item | None], None], name: str
+        self,
+        slot: LatestSlot[Item],
+        handle: Callable[[Item | None], None],
+        name: str,
+        on_error: Callable[[Exception], None] | None = None,
     ) -> None:
         self._slot = slot
         self._handle = handle
+        self._on_error = on_error or _log_error
+        self.errors = 0
+        """Exceptions ``handle`` raised so far."""
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
 
     def start(self) -> None:
@@ -90,4 +100,20 @@ class SlotWorker(Generic[Item]):
             item = self._slot.take()
             if self._slot.closed:
                 return
-            self._handle(item)
+            try:
+                self._handle(item)
+            except Exception as exc:
+                self.errors += 1
+                try:
+                    self._on_error(exc)
+                except Exception:  # the reporter failed too: the thread still goes on
+                    _LOG.exception("SlotWorker: on_error raised while reporting %r", exc)
+
+    @property
+    def alive(self) -> bool:
+        """True while the thread runs (until `stop`)."""
+        return self._thread.is_alive()
+
+
+def _log_error(exc: Exception) -> None:
+    _LOG.error("SlotWorker: handle raised %s: %s", type(exc).__name__, exc, exc_info=exc)

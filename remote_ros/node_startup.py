@@ -1,0 +1,70 @@
+"""What the tracker node needs to start: its tracker from the parameters, or a clear error."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from remote_core.models.checkpoint import CheckpointError
+from remote_core.perf.threads import auto_workers
+from remote_core.pipeline import overlap_refusal
+from remote_core.tracker import Tracker, check_pose
+from remote_core.tracker_options import load_tracker
+from remote_ros.assets import MissingAssetError, default_checkpoint
+from remote_ros.node_params import NodeSettings, resolve_device
+
+
+class StartupError(Exception):
+    """The node cannot start (bad parameter, missing or bad checkpoint): one line for the user."""
+
+
+def load_node_tracker(
+    settings: NodeSettings, start_pose: np.ndarray, info: Callable[[str], object]
+) -> tuple[Tracker, Path, dict, int]:
+    """The tracker of ``settings`` starting at camera pose ``start_pose`` (T_world_cam), its
+    checkpoint path and metadata, and the keyframe pairs to keep in flight (``pair_workers``;
+    0: `auto_workers`, 1 where the tracker cannot). ``info`` logs what was chosen; StartupError
+    names a missing or bad checkpoint, a bad option, or pairs in flight the tracker cannot run.
+    """
+    try:
+        path = Path(settings.checkpoint) if settings.checkpoint else default_checkpoint()
+    except MissingAssetError as exc:
+        raise StartupError(str(exc)) from None
+    device = resolve_device(settings.device)
+    workers = settings.pair_workers or auto_workers(device)
+    threads: int | str = settings.torch_threads or "auto"
+    if workers > 1 and not settings.torch_threads:
+        threads = 1  # each pair in flight runs its engine on one thread: no start-up probe
+    try:
+        tracker, options, metadata = load_tracker(
+            path,
+            device=device,
+            initial_pose=check_pose(start_pose, "initial pose"),
+            override_label="parameter",
+            precision=settings.precision,
+            backend=settings.backend,
+            threads=threads,
+            frame_stride=settings.frame_stride,
+            input_size=settings.input_size,
+            crop=settings.crop,
+            pairing_tolerance=settings.pairing_tolerance,
+            frame_period_ns=settings.frame_period_ns,
+            dark_level=settings.dark_level,
+            bright_level=settings.bright_level,
+            min_contrast=settings.min_contrast,
+        )
+    except (CheckpointError, ValueError) as exc:
+        raise StartupError(str(exc)) from None
+    refusal = overlap_refusal(tracker)
+    if refusal is not None and settings.pair_workers > 1:
+        raise StartupError(
+            f"pair_workers {settings.pair_workers} {refusal} (set pair_workers to 1 or 0)"
+        )
+    workers = workers if refusal is None else 1
+    info(
+        f"tracker options: {options.describe()}; running on {tracker.backend} "
+        f"({tracker.precision}), {tracker.threads} CPU threads, {workers} pair(s) in flight"
+    )
+    return tracker, path, metadata, workers
