@@ -321,6 +321,13 @@ TEST_HOOKS: tuple[ParamSpec, ...] = (
         "and drop tests' known processing rate)",
         float_range=(0.0, 10.0),
     ),
+    ParamSpec(
+        "pair_delay",
+        0.0,
+        "TEST HOOK, not for production: extra seconds each keyframe pair waits on its worker "
+        "before its pose head runs (pair_workers > 1: pairs then surely overlap)",
+        float_range=(0.0, 10.0),
+    ),
 )
 """Parameters for tests only: declared like the others, listed apart (--help, docs), not in
 config/tracker.yaml."""
@@ -373,6 +380,7 @@ class NodeSettings:
     rate_warning_ratio: float
     autostart: bool
     processing_delay: float
+    pair_delay: float
 
 
 def declare_parameters(node: Node) -> None:

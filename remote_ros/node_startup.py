@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -63,8 +65,25 @@ def load_node_tracker(
             f"pair_workers {settings.pair_workers} {refusal} (set pair_workers to 1 or 0)"
         )
     workers = workers if refusal is None else 1
+    if settings.pair_delay and workers > 1:
+        tracker.model = DelayedHeads(tracker.model, settings.pair_delay)  # type: ignore[assignment]
     info(
         f"tracker options: {options.describe()}; running on {tracker.backend} "
         f"({tracker.precision}), {tracker.threads} CPU threads, {workers} pair(s) in flight"
     )
     return tracker, path, metadata, workers
+
+
+class DelayedHeads:
+    """The ``pair_delay`` test hook: ``net`` whose pose head first waits ``delay_s`` seconds
+    on the worker thread running it; everything else is ``net``'s."""
+
+    def __init__(self, net: Any, delay_s: float) -> None:
+        self.net, self.delay_s = net, delay_s
+
+    def pair_head(self, prev: Any, cur: Any, prev_cache: Any, cur_cache: Any) -> Any:
+        time.sleep(self.delay_s)
+        return self.net.pair_head(prev, cur, prev_cache, cur_cache)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.net, name)

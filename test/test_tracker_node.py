@@ -139,7 +139,9 @@ def test_executable_resolves_through_the_ament_index() -> None:
 def test_poses_path_odom_reset_and_initial_pose(
     checkpoint: Path, node_process: list, pair_workers: int
 ) -> None:
-    """Also with two pairs in flight: the same poses, the reset and initial pose between them."""
+    """Also with the pairs-in-flight code path (pair_workers 2): the same poses, the reset and
+    initial pose between them. This test waits for each keyframe's pose, so its pairs do not
+    overlap; test_two_pairs_overlap_over_dds sends without waiting."""
     start_pose = make_pose(quat_to_rot([0.9, 0.2, -0.1, 0.3]), [0.5, -0.25, 1.0])
     x, y, z = start_pose[:3, 3]
     qw, qx, qy, qz = [0.9, 0.2, -0.1, 0.3] / np.linalg.norm([0.9, 0.2, -0.1, 0.3])
@@ -249,6 +251,57 @@ def test_poses_path_odom_reset_and_initial_pose(
     assert "Traceback" not in output
     assert "ignored ~/initial_pose: its frame_id 'odom' is not world_frame 'world'" in output
     assert f"{pair_workers} pair(s) in flight" in output
+
+
+@pytest.mark.e2e
+@pytest.mark.slow
+def test_two_pairs_overlap_over_dds(checkpoint: Path, node_process: list) -> None:
+    """Review item 7: frames come one every 0.15 s (stride 2: a keyframe every 0.3 s) in
+    bursts of two keyframe pairs, without waiting for a pose inside a burst, and each pair
+    takes at least 0.36 s on its worker (the ``pair_delay`` test hook), so the second pair of
+    a burst starts while the first runs; /diagnostics shows two pairs in flight at once, and
+    the poses are still the offline tracker's (no frame_period: it is estimated from the
+    stamps, 20 Hz). The
+    deterministic in-process sibling (a head that blocks until the second pair starts) is in
+    test_tracker_node_inproc.py."""
+    proc = start_node(
+        checkpoint, "frame_stride:=2", "qos:=reliable", "qos_depth:=50", "pair_workers:=2",
+        "pair_delay:=0.36", "diagnostics_period:=0.5",
+    )  # fmt: skip
+    node_process.append(proc)
+    frames = sliding_frames(range(13))
+    expected = offline_poses(checkpoint, frames, frame_stride=2)
+    with ros_node("overlap_test") as (node, executor):
+        image_pub = node.create_publisher(
+            Image, TOPIC, QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+        )
+        poses = Collector(node, PoseStamped, f"{NODE}/pose")
+        diagnostics = Collector(node, DiagnosticArray, "/diagnostics")
+        assert spin_until(
+            executor,
+            lambda: image_pub.get_subscription_count() > 0 and poses.matched(),
+            START_TIMEOUT_S,
+        ), stop(proc)[1]
+
+        def values() -> dict[str, str]:
+            return diagnostic_values(diagnostics.messages[-1]) if diagnostics.messages else {}
+
+        # Two keyframe pairs per burst, then their poses: never a third pair in flight, so the
+        # worker never waits and no keyframe drops, however slow the machine.
+        for burst in (frames[:5], frames[5:9], frames[9:]):
+            publish(executor, image_pub, burst, interval_s=0.15)
+            count = len([s for s, _ in expected if s <= burst[-1][1]])
+            assert spin_until(executor, lambda n=count: len(poses.messages) >= n, 30.0), values()
+    assert int(values()["pairs_in_flight_max"]) >= 2, values()
+    # Frames between keyframes may drop while the worker is busy; the poses below show that no
+    # keyframe did.
+    assert (values()["received"], values()["errors"]) == ("13", "0"), values()
+    got = [(stamp_to_ns(m.header.stamp), pose_to_matrix(m)) for m in poses.messages]
+    assert [s for s, _ in got] == [s for s, _ in expected]
+    for (_, pose), (_, want) in zip(got, expected, strict=True):
+        np.testing.assert_allclose(pose, want, atol=1e-6)
+    code, output = stop(proc, signal.SIGINT)
+    assert code == 0 and "Traceback" not in output, output
 
 
 @pytest.mark.e2e
