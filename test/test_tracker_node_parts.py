@@ -63,6 +63,31 @@ def test_slot_keeps_only_the_newest_item_and_counts_every_drop() -> None:
     assert slot.take() is None  # closed
 
 
+def test_the_worker_outlives_an_exception_and_reports_it() -> None:
+    """Review item 2: ``handle`` raising used to end the node's only worker thread."""
+    slot: LatestSlot[int] = LatestSlot()
+    handled: list[int] = []
+    reported: list[Exception] = []
+
+    def handle(item: int | None) -> None:
+        if item == 1:
+            raise RuntimeError("handle failed on purpose")
+        handled.append(item)
+
+    worker = SlotWorker(slot, handle, name="test_worker", on_error=reported.append)
+    worker.start()
+    for item in (1, 2):
+        slot.put(item)
+        deadline = time.monotonic() + 5
+        while not (handled or reported) or (item == 2 and not handled):
+            assert time.monotonic() < deadline, "the worker stopped taking items"
+            time.sleep(0.01)
+    assert worker.alive
+    worker.stop()
+    assert handled == [2] and worker.errors == 1
+    assert [str(exc) for exc in reported] == ["handle failed on purpose"]
+
+
 def endpoint(reliability: ReliabilityPolicy) -> TopicEndpointInfo:
     return TopicEndpointInfo(qos_profile=QoSProfile(depth=5, reliability=reliability))
 
