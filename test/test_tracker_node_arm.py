@@ -348,10 +348,17 @@ def test_tracker_node_in_an_arm_stack(checkpoint: Path, start_node) -> None:
         assert poses.messages[-1].header.frame_id == "map"
         assert spin_until(executor, lambda: len(tf.messages) >= 2, 5.0)
         assert tf.messages[-1].transforms[0].header.frame_id == "map"
+        # The world_frame change cleared the path: it never mixes poses of two worlds.
         assert spin_until(
-            executor, lambda: paths.messages and paths.messages[-1].header.frame_id == "map", 5
+            executor,
+            lambda: (
+                paths.messages
+                and paths.messages[-1].header.frame_id == "map"
+                and len(paths.messages[-1].poses) == 2
+            ),
+            5,
         )
-        assert len(paths.messages[-1].poses) == 2
+        assert {p.header.frame_id for p in paths.messages[-1].poses} == {"map"}
 
         # Lost: dark frames beyond the pairing window. ~/odom carries the held pose with
         # covariance 9999; ~/pose stays silent; /diagnostics says lost.
