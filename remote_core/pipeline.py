@@ -23,9 +23,9 @@ the spot and the schedule is forked anew from the tracker. An error the schedule
 that is no image) is raised when the tracker itself reaches that frame, as without workers.
 
 Each frame is preprocessed once: the schedule's network input for a frame (`Tracker.last_input`)
-is what the tracker is given for it, and once a waiting frame has it, its native RGB is let go
-(only its shape is kept). No wait is unbounded: a pair that does not finish within ``wait_s``
-raises `PairTimeout` naming it. A dropped pair's error is logged and counted
+is what the tracker is given for it. The frames waiting for the tracker are bounded by
+``max_frames`` (`PairsInFlight.must_take`). No wait is unbounded: a pair that does not finish
+within ``wait_s`` raises `PairTimeout` naming it. A dropped pair's error is logged and counted
 (`PairsInFlight.dropped_errors`), never lost.
 
 `PairsInFlight` is the same for a live stream, one frame at a time: the tracker node feeds
@@ -62,7 +62,6 @@ Tag = TypeVar("Tag")
 
 _NO_MOTION = torch.from_numpy(pose_to_vec(np.eye(4))).to(torch.float32)[None]
 _LOG = logging.getLogger(__name__)
-_NO_PIXEL = np.zeros(3, np.uint8)
 WAIT_S = 120.0
 """Default of how long (s) any wait for a pair may take before `PairTimeout` (a pair takes
 well under a second on the CPUs measured; this only turns a stuck worker into an error)."""
@@ -271,10 +270,7 @@ class _Waiting(Generic[Tag]):
     """A frame pushed to the schedule, not yet through the tracker."""
 
     tag: Tag
-    rgb: NDArray[np.uint8] | None
-    """The native frame, until the schedule made its network input (then None)."""
-    shape: tuple[int, ...]
-    """The native frame's shape."""
+    rgb: NDArray[np.uint8]
     stamp_ns: int
     planned: bool = False
     """False when the schedule's push raised (the tracker will raise it itself)."""
@@ -287,16 +283,9 @@ class _Waiting(Generic[Tag]):
         """True when the tracker can take this frame without waiting for a worker."""
         return all(p.result is not None and p.result.done() for p in self.pairs)
 
-    def frame(self) -> Any:
-        """The native frame, or once it is let go an array of its shape holding no pixels
-        (all the tracker reads of a frame whose network input it is given)."""
-        if self.rgb is not None:
-            return self.rgb
-        return np.broadcast_to(_NO_PIXEL, self.shape)
-
     def held_bytes(self) -> int:
-        """Bytes of pixels this frame keeps (native RGB or network input)."""
-        native = 0 if self.rgb is None else self.rgb.nbytes
+        """Bytes of pixels this frame keeps (native RGB and network input)."""
+        native = self.rgb.nbytes if isinstance(self.rgb, np.ndarray) else 0
         prepared = 0 if self.prepared is None else self.prepared.nbytes
         return native + prepared
 
@@ -310,9 +299,9 @@ class PairsInFlight(Generic[Tag]):
     answer, waiting for its pair unless `oldest_ready`: answers come in the order pushed.
     ``depth`` is the number of scheduled pairs `over_depth` allows (default ``workers``: one
     per worker, so no pair waits for a thread); `must_take` also bounds the waiting frames by
-    ``max_frames``, so the pixels held stay within ``max_frames`` native frames whatever the
-    frames are (`held_bytes`). ``wait_s`` bounds every wait for a pair (`PairTimeout`).
-    ``on_done`` is called (on a worker thread) when
+    ``max_frames``, so the pixels held stay within ``max_frames`` frames (native and network
+    input) whatever the frames are (`held_bytes`). ``wait_s`` bounds every wait for a pair
+    (`PairTimeout`). ``on_done`` is called (on a worker thread) when
     any pair is done, so a caller waiting for frames can wake up. While it is open the
     tracker's network is replaced and each engine runs one thread; ``close`` (or the ``with``
     block's end) restores both. After changing the tracker (``reset``, its frame check), call
@@ -403,8 +392,7 @@ class PairsInFlight(Generic[Tag]):
     def push(self, rgb: NDArray[np.uint8], stamp_ns: int, tag: Tag) -> None:
         """Schedule one frame (HxWx3 uint8 RGB, stamp ns): its pair, if it makes one, starts
         on a free worker."""
-        shape = rgb.shape if isinstance(rgb, np.ndarray) else ()
-        frame = _Waiting(tag, rgb, shape, stamp_ns)
+        frame = _Waiting(tag, rgb, stamp_ns)
         self._plan(frame)
         self._waiting.append(frame)
 
@@ -423,7 +411,7 @@ class PairsInFlight(Generic[Tag]):
         tracker left it (an output that was not finite, a frame the schedule failed on)."""
         frame = self._waiting.popleft()
         try:
-            answer = self.tracker.push(frame.frame(), frame.stamp_ns, frame.prepared)
+            answer = self.tracker.push(frame.rgb, frame.stamp_ns, frame.prepared)
         finally:
             if self._results.diverged or not frame.planned:
                 self.restart_schedule()
@@ -441,12 +429,12 @@ class PairsInFlight(Generic[Tag]):
 
     def _plan(self, frame: _Waiting[Tag]) -> None:
         """Push one frame through the schedule fork and submit the pairs it asked for; keep
-        its network input (and let its native RGB go). ``planned`` False when the push raised
+        its network input for the tracker. ``planned`` False when the push raised
         FrameError (the frame is no image: the tracker raises it for that frame); any other
         error is raised, and the schedule forked anew at the next `take_oldest`."""
         anchor_ns = self._fork.anchor_stamp_ns
         try:
-            self._fork.push(frame.frame(), frame.stamp_ns, frame.prepared)
+            self._fork.push(frame.rgb, frame.stamp_ns, frame.prepared)
         except FrameError:
             frame.planned, frame.pairs = False, []
             return
@@ -459,4 +447,4 @@ class PairsInFlight(Generic[Tag]):
         frame.planned = True
         frame.pairs = [self._results.submit(prev, cur, stamps) for prev, cur in asked]
         if self._fork.last_input is not None:
-            frame.prepared, frame.rgb = self._fork.last_input, None
+            frame.prepared = self._fork.last_input

@@ -403,12 +403,10 @@ def test_each_frame_is_preprocessed_once(model, monkeypatch) -> None:
     assert len(calls) == one_at_a_time
 
 
-def test_waiting_frames_are_bounded_by_max_frames_and_hold_no_native_pixels_once_prepared(
-    model,
-) -> None:
+def test_waiting_frames_are_bounded_by_max_frames(model) -> None:
     """Review item 4: the first pair is held back while the lens is covered (frames that make
-    no pair); the caller's `must_take` keeps the waiting frames within ``max_frames``, and a
-    frame the schedule preprocessed keeps its network input, not its native RGB."""
+    no pair); the caller's `must_take` keeps the waiting frames, and the pixels they hold,
+    within ``max_frames``."""
     release = threading.Event()
 
     class _Held(_WatchedNet):
@@ -444,8 +442,7 @@ def test_waiting_frames_are_bounded_by_max_frames_and_hold_no_native_pixels_once
     _assert_same_live(got, expected)
     assert most_waiting == max_frames + 1 < len(stream)
     prepared = 3 * SIZE * SIZE * 4
-    # At most the frames between keyframes keep native pixels; the rest only their input.
-    assert most_bytes <= STRIDE * native + (max_frames + 1) * prepared
+    assert most_bytes <= (max_frames + 1) * (native + prepared)
 
 
 @pytest.mark.parametrize("observed_ahead", [False, True], ids=["offline", "node-like"])
