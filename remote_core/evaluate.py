@@ -10,10 +10,16 @@ on or loses are counted, not scored. Metrics come from ``remote_core.metrics.eva
 (the same function and JSON keys as ``remote metrics``).
 
 ``no_motion`` is the "no motion" reference: every keyframe keeps the initial pose.
+`prior_report` scores the priors beside it on the same frames: "constant velocity" (the
+checkpoint's training ``motion_prior`` applied at every pair) and "online constant velocity"
+(the tracker's own filter prior, `remote_core.fusion`, from its past pairs), with the ratios of
+the tracker's means to the better prior per metric, the label-free checks and the calibration
+of the fused covariance.
 """
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -25,6 +31,7 @@ from numpy.typing import NDArray
 
 from remote_core.geometry import pose_to_vec, relative_pose
 from remote_core.metrics import MetricsError, compute_errors, summarize_errors
+from remote_core.motion_prior import motion_to_pose, pose_to_motion
 from remote_core.pipeline import answers
 from remote_core.tracker import Tracker, TrackState
 from remote_core.tracker_options import TrackerOptions
@@ -54,6 +61,14 @@ class Trajectory:
     relative_estimates: list[tuple[int, int, NDArray[np.float64]]] = field(default_factory=list)
     unreadable: list[tuple[int, str]] = field(default_factory=list)
     """(frame index, reason) of the frames that could not be read and were skipped."""
+    prior_estimates: dict[str, NDArray[np.float64]] = field(default_factory=dict)
+    """Prior name -> its poses [M, 4, 4] at the scored frames, chained along the tracker's
+    pairs: ``constant_velocity`` (when the tracker has a training prior) and
+    ``online_constant_velocity``."""
+    pair_checks: list[dict[str, Any]] = field(default_factory=list)
+    """Per tracked pair: ``anchor``, ``frame`` (indices), ``image_ratio``, ``consistency``
+    (None or [translation, rotation deg]), ``motion`` and ``variance`` [6] (the chained pair's
+    and its variance, None without one)."""
 
     def metrics(self, protocol: str = "paper") -> dict:
         """The metrics JSON document (``remote_core.metrics``) of this trajectory."""
@@ -97,6 +112,12 @@ def track_sequence(
     states: Counter[str] = Counter()
     read: list[int] = []
     """Frame index of each frame handed to the tracker."""
+    training_prior = tracker.motion_filter.training_prior
+    chains = {"online_constant_velocity": gt[start].copy()}
+    if training_prior is not None:
+        chains["constant_velocity"] = gt[start].copy()
+    prior_poses: dict[str, list[NDArray[np.float64]]] = {name: [] for name in chains}
+    checks: list[dict[str, Any]] = []
 
     def frames() -> Iterator[tuple[NDArray[np.uint8], int]]:
         for i in range(start, len(seq)):
@@ -116,10 +137,34 @@ def track_sequence(
             and answer.anchor_stamp_ns is not None
             and answer.relative is not None
         ):
-            relatives.append((index_of_stamp[answer.anchor_stamp_ns], i, answer.relative))
+            anchor = index_of_stamp[answer.anchor_stamp_ns]
+            relatives.append((anchor, i, answer.relative))
+            if answer.fusion is not None:
+                prior = motion_to_pose(answer.fusion.prior_motion)
+                chains["online_constant_velocity"] = chains["online_constant_velocity"] @ prior
+            if training_prior is not None:
+                step = training_prior.relative_pose(i - anchor)
+                chains["constant_velocity"] = chains["constant_velocity"] @ step
+            variance = None
+            if answer.fusion is not None and tracker.fusion:
+                variance = answer.fusion.variance.tolist()
+            elif answer.fusion is not None and answer.fusion.network_variance is not None:
+                variance = answer.fusion.network_variance.tolist()
+            checks.append(
+                {
+                    "anchor": anchor,
+                    "frame": i,
+                    "image_ratio": answer.image_ratio,
+                    "consistency": answer.consistency,
+                    "motion": pose_to_motion(answer.relative).tolist(),
+                    "variance": variance,
+                }
+            )
         if answer.is_estimate and valid[i]:
             indices.append(i)
             poses.append(answer.pose)
+            for name, pose in chains.items():
+                prior_poses[name].append(pose.copy())
     idx = np.asarray(indices, dtype=np.int64)
     return Trajectory(
         name=seq.name,
@@ -130,6 +175,11 @@ def track_sequence(
         states=dict(states),
         relative_estimates=relatives,
         unreadable=skipped,
+        prior_estimates={
+            name: np.asarray(values, dtype=np.float64).reshape(-1, 4, 4)
+            for name, values in prior_poses.items()
+        },
+        pair_checks=checks,
     )
 
 
@@ -218,3 +268,120 @@ def evaluate_sequences(
     if losses:
         summary["loss"] = float(sum(v * n for v, n in losses) / max(sum(n for _, n in losses), 1))
     return summary
+
+
+PRIOR_NAMES = ("no_motion", "constant_velocity", "online_constant_velocity")
+"""The priors `prior_report` scores, in order."""
+SCORED = ("ATE", "RTE", "ROT")
+COMPONENTS = ("tx", "ty", "tz", "rx", "ry", "rz")
+
+
+def _finite(value: float | None) -> float | None:
+    """``value`` for JSON: None where it is not a finite number."""
+    return None if value is None or not math.isfinite(value) else float(value)
+
+
+def prior_report(trajectory: Trajectory, seq, protocol: str = "paper") -> dict[str, Any]:
+    """The priors beside the tracker on its scored frames, the label-free checks and the
+    covariance's calibration, as a JSON-ready dict:
+
+    - ``priors``: name -> ``{ATE, RTE, ROT}`` means (m, m, deg) or ``{"missing": why}``;
+    - ``best_prior``: metric -> ``{name, mean}``, the better prior per metric;
+    - ``ratio_to_best_prior``: metric -> tracker mean / best prior's mean;
+    - ``label_free``: medians over the pairs of the image-check ratio (below 1: the predictions
+      explain the measured flow) and of the self-consistency disagreement, with counts;
+    - ``covariance``: per component, the variance of the pairs' normalised errors (error /
+      predicted std; 1 when calibrated), ``None`` where no pair had a variance.
+    """
+    model = trajectory.metrics(protocol)
+    priors: dict[str, dict[str, Any]] = {}
+    for name in PRIOR_NAMES:
+        if name == "no_motion":
+            reference = held_still(trajectory)
+        elif name in trajectory.prior_estimates:
+            reference = replace(trajectory, estimate=trajectory.prior_estimates[name])
+        else:
+            why = (
+                "the checkpoint has no motion_prior metadata (trained before `remote train` "
+                "stored it)"
+                if name == "constant_velocity"
+                else "the tracker gave no fused pairs"
+            )
+            priors[name] = {"missing": why}
+            continue
+        metrics = reference.metrics(protocol)
+        priors[name] = {key: float(metrics[key]["mean"]) for key in SCORED}
+    best: dict[str, dict[str, Any]] = {}
+    ratios: dict[str, float | None] = {}
+    for key in SCORED:
+        scored = [(values[key], name) for name, values in priors.items() if key in values]
+        mean, name = min(scored)
+        best[key] = {"name": name, "mean": mean}
+        ratios[key] = _finite(model[key]["mean"] / mean) if mean > 0 else None
+    return {
+        "priors": priors,
+        "best_prior": best,
+        "ratio_to_best_prior": ratios,
+        "label_free": _label_free(trajectory.pair_checks),
+        "covariance": _calibration(trajectory, seq),
+    }
+
+
+def _label_free(checks: list[dict[str, Any]]) -> dict[str, Any]:
+    ratios = [c["image_ratio"] for c in checks if math.isfinite(c["image_ratio"])]
+    agreement = [c["consistency"] for c in checks if c["consistency"] is not None]
+    translation = [t for t, _r in agreement if math.isfinite(t)]
+    return {
+        "image_ratio_median": _finite(float(np.median(ratios))) if ratios else None,
+        "image_ratio_pairs": len(ratios),
+        "consistency_translation_median": (
+            _finite(float(np.median(translation))) if translation else None
+        ),
+        "consistency_rotation_median_deg": (
+            _finite(float(np.median([r for _t, r in agreement]))) if agreement else None
+        ),
+        "consistency_pairs": len(agreement),
+    }
+
+
+def _calibration(trajectory: Trajectory, seq) -> dict[str, Any]:
+    gt = np.asarray(seq.poses, dtype=np.float64)
+    valid = np.asarray(seq.valid, dtype=bool)
+    normalised = []
+    for check in trajectory.pair_checks:
+        a, b = check["anchor"], check["frame"]
+        if check["variance"] is None or not (valid[a] and valid[b]):
+            continue
+        truth = pose_to_motion(relative_pose(gt[a], gt[b]))
+        error = np.asarray(check["motion"]) - truth
+        normalised.append(error / np.sqrt(np.asarray(check["variance"])))
+    if not normalised:
+        return {"pairs": 0, "normalised_error_variance": None}
+    z = np.asarray(normalised)
+    return {
+        "pairs": len(z),
+        "normalised_error_variance": {
+            name: _finite(float(v))
+            for name, v in zip(COMPONENTS, np.mean(z**2, axis=0), strict=True)
+        },
+    }
+
+
+def format_prior_lines(report: dict[str, Any], unit_scale: float, unit: str) -> str:
+    """The priors and ratios of `prior_report` as table lines (lengths in ``unit``)."""
+    lines = [f"priors on the same frames (means; ATE, RTE in {unit}, ROT in deg)"]
+    for name, values in report["priors"].items():
+        if "missing" in values:
+            lines.append(f"  {name}: missing ({values['missing']})")
+            continue
+        lines.append(
+            f"  {name}: ATE {values['ATE'] * unit_scale:.4g}, "
+            f"RTE {values['RTE'] * unit_scale:.4g}, ROT {values['ROT']:.4g}"
+        )
+    ratios = ", ".join(
+        f"{key} {ratio:.3f} (x {report['best_prior'][key]['name']})"
+        for key, ratio in report["ratio_to_best_prior"].items()
+        if ratio is not None
+    )
+    lines.append(f"  ratio to the better prior: {ratios}")
+    return "\n".join(lines)

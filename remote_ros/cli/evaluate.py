@@ -90,6 +90,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="inference engine (default torch; auto: torch on a GPU or an AMX CPU, else ONNX "
         "Runtime int8 when it passes its accuracy check)",
     )
+    p.add_argument(
+        "--fusion",
+        choices=("on", "off"),
+        help="fuse each pair with the motion prior (default on); off: the network's own "
+        "motion, the paper's raw numbers",
+    )
     p.add_argument("--no-bag", action="store_true", help="skip the result bag")
     add_tf_label_arguments(p)
     p.set_defaults(func=run)
@@ -133,9 +139,15 @@ def run(args: argparse.Namespace) -> int:
     """Track, score, write every output; print the table."""
     from msg_bridge.bag import BagError
     from remote_core.data import FrameReadError
-    from remote_core.evaluate import EvaluationError, held_still, track_sequence
+    from remote_core.evaluate import (
+        EvaluationError,
+        format_prior_lines,
+        held_still,
+        prior_report,
+        track_sequence,
+    )
     from remote_core.frames import NO_CROP, FrameError
-    from remote_core.metrics import format_table, write_metrics_json
+    from remote_core.metrics import LENGTH_UNITS, format_table, write_metrics_json
     from remote_core.models.checkpoint import CheckpointError
     from remote_core.pipeline import overlap_refusal
     from remote_core.tracker_options import load_tracker
@@ -150,6 +162,7 @@ def run(args: argparse.Namespace) -> int:
         "backend": args.backend,
         # Workers run one engine thread each: no start-up probe for them.
         "threads": 1 if workers > 1 and args.threads == "auto" else _threads(args.threads),
+        "fusion": None if args.fusion is None else args.fusion == "on",
     }
     if args.crop:
         # An override of None is "not given": whole frames are asked for by name.
@@ -180,6 +193,7 @@ def run(args: argparse.Namespace) -> int:
         tracking_s = time.perf_counter() - started
         errors = trajectory.errors(args.protocol)
         result = trajectory.metrics(args.protocol)
+        result |= prior_report(trajectory, seq, args.protocol)
     except (EvaluationError, FrameError, ValueError) as exc:
         raise UserError(f"{args.bag}: {exc}") from exc
     if trajectory.unreadable:
@@ -199,6 +213,8 @@ def run(args: argparse.Namespace) -> int:
     if reference is not None:
         still = format_table(reference, unit)
         text += f"\nno motion (every scored frame at the initial pose)\n{still}\n"
+    priors = format_prior_lines(result, LENGTH_UNITS.get(unit, 1.0), unit)
+    text += f"\n{priors}\n"
     (out / "table.txt").write_text(text)
     (out / "run.json").write_text(
         json.dumps(
@@ -248,6 +264,7 @@ def run(args: argparse.Namespace) -> int:
             if reference[k]["mean"] > 0
         )
         print(f"ratio to no motion (means): {ratios}")
+    print(priors)
     return 0
 
 
