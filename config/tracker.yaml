@@ -59,6 +59,9 @@ remote_tracker:
     # configure: frame periods a keyframe's stamp may be late (early side: at most 0.5)
     # before a gap re-anchors; 1.0 bridges one dropped keyframe
     pairing_tolerance: 1.0
+    # configure: fuse each pair with the motion prior (the published covariance is the fused
+    # one); false: the network's own motion (the paper's raw numbers)
+    fusion: true
     # configure: nominal camera frame period in seconds; 0: estimated from the stamps
     frame_period: 0.0
     # run time: frame id of the poses, path, odometry and TF parent (the bags' too)

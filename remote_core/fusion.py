@@ -242,14 +242,33 @@ def accumulate_covariance(
     """The pose covariance [6, 6] after chaining one relative pose: the previous pose's
     ``covariance`` (in its own body frame, [t, rotation vector]) carried through ``relative``
     [4, 4] (the adjoint of its inverse) plus the pair's diagonal ``variance`` [6]."""
-    T = np.asarray(relative, dtype=np.float64)
-    R, t = T[:3, :3], T[:3, 3]
     # Body-frame perturbations: Ad(inv(T)) maps the previous frame's to the new frame's.
-    Rt = R.T
-    skew = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
-    adjoint = np.zeros((6, 6))
-    adjoint[:3, :3] = Rt
-    adjoint[:3, 3:] = -Rt @ skew
-    adjoint[3:, 3:] = Rt
-    carried = adjoint @ np.asarray(covariance, dtype=np.float64) @ adjoint.T
+    carry = adjoint(np.linalg.inv(np.asarray(relative, dtype=np.float64)))
+    carried = carry @ np.asarray(covariance, dtype=np.float64) @ carry.T
     return carried + np.diag(np.asarray(variance, dtype=np.float64))
+
+
+def adjoint(T: ArrayLike) -> NDArray[np.float64]:
+    """The 6x6 adjoint of pose ``T`` [4, 4] over [t, rotation vector] perturbations:
+    ``T @ exp(delta) = exp(adjoint(T) @ delta) @ T``."""
+    T = np.asarray(T, dtype=np.float64)
+    R, t = T[:3, :3], T[:3, 3]
+    skew = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+    out = np.zeros((6, 6))
+    out[:3, :3] = R
+    out[:3, 3:] = skew @ R
+    out[3:, 3:] = R
+    return out
+
+
+def world_covariance(
+    covariance: ArrayLike, T_world_cam: ArrayLike, T_base_cam: ArrayLike | None = None
+) -> NDArray[np.float64]:
+    """The pose covariance as ROS odometry reads it: position and rotation errors of the
+    tracked frame B (``T_world_B = T_world_cam @ inv(T_base_cam)``; None: B is the camera)
+    along the world axes, from the tracker's camera-frame ``covariance`` [6, 6]."""
+    X = np.eye(4) if T_base_cam is None else np.asarray(T_base_cam, dtype=np.float64)
+    in_base = adjoint(X) @ np.asarray(covariance, dtype=np.float64) @ adjoint(X).T
+    T_world_B = np.asarray(T_world_cam, dtype=np.float64) @ np.linalg.inv(X)
+    rotate = np.kron(np.eye(2), T_world_B[:3, :3])
+    return rotate @ in_base @ rotate.T

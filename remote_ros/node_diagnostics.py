@@ -10,18 +10,24 @@ rejected + lost + reanchored + out_of_order`` (skipped: between keyframes; rejec
 tracker's frame check, the anchor kept). Bad messages and errors are also counted by kind
 (``bad_<ErrorClass>``), and rejected, lost, re-anchored and out-of-order frames by the tracker's
 reason (``rejected_dark``, ``lost_dark``, ``reanchored_gap``, ``out_of_order_time_jump``, ...).
+Each message also carries the label-free checks of the recent pairs (``label_free_*``: the
+image-check ratio, the self-consistency disagreement, the fusion's network weight; see
+`NodeStats.label_free_values`) and the last pose's fused standard deviations.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
+from remote_core.consistency import CheckHistory
 from remote_core.tracker import TrackedPose, TrackState
 
 if TYPE_CHECKING:
@@ -98,6 +104,10 @@ class NodeStats:
         """Stamp of the first frame of the current lost spell (None while not lost)."""
         self.last_latency_s: float | None = None
         self.last_processing_s: float | None = None
+        self.checks = CheckHistory()
+        """The label-free checks and fusion weights of the recent pairs (`label_free_values`)."""
+        self.last_covariance: np.ndarray | None = None
+        """The last estimate's fused pose covariance (6x6, camera frame), None without one."""
 
     def on_received(self, dropped_previous: bool) -> None:
         """An image message arrived (executor thread); ``dropped_previous``: it replaced one."""
@@ -159,7 +169,10 @@ class NodeStats:
                     self.lost_since_ns = None
                 elif self.lost_since_ns is None:
                     self.lost_since_ns = answer.stamp_ns
+            if answer.state is TrackState.TRACKING:
+                self.checks.add(answer.image_ratio, answer.consistency, answer.fusion)
             if answer.is_estimate:
+                self.last_covariance = answer.covariance
                 self.last_latency_s = latency_s
                 self._interval.published += 1
                 self._interval.latency_s.append(latency_s)
@@ -175,6 +188,27 @@ class NodeStats:
             self.detail = "reset: the next frame starts from the initial pose"
             self.trajectory_start_ns = None
             self.lost_since_ns = None
+            self.checks.clear()
+            self.last_covariance = None
+
+    def label_free_values(self) -> dict[str, str]:
+        """The /diagnostics values of the label-free checks over the recent pairs
+        (`remote_core.consistency.CheckHistory.summary`; empty text where no pair gave one)
+        and the last pose's fused standard deviations (``pose_std_position_m``: the root of the
+        position covariance's trace, ``pose_std_rotation_deg`` likewise)."""
+        with self._lock:
+            summary = self.checks.summary()
+            covariance = self.last_covariance
+        values = {
+            f"label_free_{name}": "" if not math.isfinite(value) else f"{value:.4g}"
+            for name, value in summary.items()
+        }
+        if covariance is not None:
+            diagonal = np.diag(covariance)
+            values["pose_std_position_m"] = f"{math.sqrt(max(diagonal[:3].sum(), 0.0)):.4g}"
+            rotation = math.degrees(math.sqrt(max(diagonal[3:].sum(), 0.0)))
+            values["pose_std_rotation_deg"] = f"{rotation:.4g}"
+        return values
 
     def on_lifecycle(self, state: str, detail: str) -> None:
         """The node's lifecycle went to ``state`` (``inactive``, ``active``)."""
@@ -213,6 +247,7 @@ class NodeStats:
             )
             values.update(extra)
             level, kind, message = self._judge(interval)
+        values.update(self.label_free_values())
         return Report(level, kind, message, values)
 
     def _judge(self, interval: _Interval) -> tuple[bytes, str, str]:

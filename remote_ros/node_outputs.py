@@ -2,10 +2,14 @@
 
 Pose semantics (docs/node.md, "Outputs"):
 
-- **Covariance.** The network gives no uncertainty, so the pose covariance is a random walk from
-  parameters: diagonal, ``floor + n * per_pair`` (position m^2 on x y z, orientation rad^2 about
-  x y z), n the pairs chained since the start or reset. The floor keeps the first pose's
-  covariance above 0 (0 reads as certainty to a filter).
+- **Covariance.** The tracker's fused pose covariance (``TrackedPose.covariance``: each chained
+  pair's fused variance carried along the chain, `remote_core.fusion`) as position and rotation
+  errors of B along the world axes (`remote_core.fusion.world_covariance`), plus the floor on
+  the diagonal. Where the tracker gives none (no pair variance: fusion off with a network
+  without an uncertainty head), a random walk from parameters: diagonal, ``floor + n *
+  per_pair`` (position m^2 on x y z, orientation rad^2 about x y z), n the pairs chained since
+  the start or reset. The floor keeps the first pose's covariance above 0 (0 reads as
+  certainty to a filter).
 - **Twist**, in the tracked frame B (REP-105 odometry: the child frame): from the last pair,
   ``log(inv(T_anchor_B) @ T_B) / dt`` (v m/s, w rad/s), with variance ``(floor + per_pair) /
   dt^2``; when there is no pair (the first pose) it is unknown: zero with
@@ -37,6 +41,7 @@ from msg_bridge.pose import (
 )
 from msg_bridge.stamp import make_header
 from msg_bridge.types import MessageTypes
+from remote_core.fusion import world_covariance
 from remote_core.geometry import quat_log, rot_to_quat
 from remote_core.tracker import TrackedPose
 from remote_ros.node_frames import FrameSetup
@@ -46,6 +51,18 @@ from remote_ros.node_tf import TfOutput
 
 LOST_VARIANCE = 9999.0
 """Pose variance (per axis) of a lost-state odometry message (rtabmap's value)."""
+
+
+def published_covariance(
+    answer: TrackedPose, T_base_cam: np.ndarray, settings: NodeSettings
+) -> np.ndarray:
+    """6x6 covariance (x, y, z, rot x, rot y, rot z) of the answer's pose of B: the fused one
+    (module docstring) or, without it, the random walk of `pose_covariance`."""
+    if answer.covariance is None:
+        return pose_covariance(answer.chain_length, settings)
+    floor = [settings.position_variance_floor] * 3 + [settings.orientation_variance_floor] * 3
+    world = world_covariance(answer.covariance, answer.pose, T_base_cam)
+    return 0.5 * (world + world.T) + np.diag(floor)
 
 
 def pose_covariance(chain_length: int, settings: NodeSettings) -> np.ndarray:
@@ -150,7 +167,7 @@ class Outputs:
                 world,
                 child,
                 self._types,
-                pose_covariance=pose_covariance(answer.chain_length, settings),
+                pose_covariance=published_covariance(answer, frames.T_base_cam, settings),
                 twist=None if twist is None else twist[0],
                 twist_covariance=None if twist is None else twist[1],
             )

@@ -189,6 +189,13 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         float_range=(0.0, 10.0),
     ),
     ParamSpec(
+        "fusion",
+        True,
+        "fuse each pair's network motion with the motion prior (constant velocity, weighted by "
+        "the per-pair uncertainty; the published covariance is the fused one); false: the "
+        "network's own motion, the paper's raw numbers",
+    ),
+    ParamSpec(
         "frame_period",
         0.0,
         "nominal camera frame period in seconds; 0: estimated from the received stamps",
@@ -354,6 +361,7 @@ class NodeSettings:
     world_axes: str
     initial_pose: tuple[float, ...]
     pairing_tolerance: float
+    fusion: bool
     frame_period_ns: int | None
     world_frame: str
     camera_frame: str

@@ -285,6 +285,7 @@ class TrackerNode(LifecycleNode):
                 input_size=settings.input_size,
                 crop=settings.crop,
                 pairing_tolerance=settings.pairing_tolerance,
+                fusion=settings.fusion,
                 frame_period_ns=settings.frame_period_ns,
                 dark_level=settings.dark_level,
                 bright_level=settings.bright_level,
