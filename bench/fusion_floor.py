@@ -1,0 +1,107 @@
+"""The floor on the simulator: fused vs raw network vs the priors, on cases made to be hard.
+
+    python bench/fusion_floor.py [--checkpoint CKPT] [--frames 40] [--cases good tiny noise unseen]
+
+Cases (held-out seeds, none in the shipped file's training or validation data):
+
+* ``good``: domain-randomised nasal, as trained: the network has signal;
+* ``tiny``: nasal at 0.15x the calibrated hand-held motion (NOTES §6: sub-pixel motion at the
+  network input), so the network has little signal;
+* ``noise``: the good case's frames replaced by uniform noise: an uninformative network;
+* ``unseen``: plain (not randomised) nasal rendering, a texture and lighting family the shipped
+  file never saw (it saw randomised nasal and plain colon).
+
+For each, `remote evaluate`'s tracker runs with fusion on and off; prints the means of ATE, RTE
+(mm) and ROT (deg) for fused, raw and each prior (`remote_core.evaluate.prior_report`), the
+ratios fused / better prior and fused / raw, the image-check median and the fused covariance's
+normalised-error variances. `floor_case` is what test/test_fusion_sim.py checks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from typing import Any
+
+import numpy as np
+import torch
+
+from remote_core.evaluate import prior_report, track_sequence
+from remote_core.sim import SimConfig, randomised_config, simulate
+from remote_core.tracker_options import load_tracker
+from remote_core.train.sources import InMemorySequence
+
+CASES = ("good", "tiny", "noise", "unseen")
+
+
+def case_sequence(case: str, frames: int, seed: int = 7950) -> InMemorySequence:
+    """The simulated sequence of ``case`` (module docstring), 160 x 160 like the training data."""
+    if case in ("good", "noise"):
+        config = randomised_config("nasal", seed, frames, (160, 160), lens_distortion=True)
+    elif case == "tiny":
+        config = randomised_config("nasal", seed + 1, frames, (160, 160), lens_distortion=True)
+        config = dataclasses.replace(config, motion_scale=0.15)
+    elif case == "unseen":
+        config = SimConfig(scene="nasal", size=(160, 160), seed=seed + 2, frames=frames)
+    else:
+        raise ValueError(f"case: expected one of {CASES}, got {case!r}")
+    rendered = list(simulate(config))
+    images = [f.rgb for f in rendered]
+    if case == "noise":
+        rng = np.random.default_rng(seed)
+        images = [rng.integers(0, 256, image.shape, dtype=np.uint8) for image in images]
+    return InMemorySequence(
+        name=f"{case}:{seed}",
+        frames=images,
+        stamps_ns=np.array([f.stamp_ns for f in rendered], dtype=np.int64),
+        poses=np.stack([f.pose for f in rendered]),
+        K=config.intrinsics(),
+    )
+
+
+def floor_case(checkpoint: str, seq: InMemorySequence) -> dict[str, Any]:
+    """Fused and raw means (ATE m, RTE m, ROT deg), the priors and the fused run's report."""
+    out: dict[str, Any] = {}
+    for fusion in (True, False):
+        loaded = load_tracker(checkpoint, fusion=fusion, threads=1, precision="fp32")
+        loaded.tracker.set_intrinsics(seq.K)
+        trajectory = track_sequence(loaded.tracker, seq)
+        metrics = trajectory.metrics()
+        key = "fused" if fusion else "raw"
+        out[key] = {m: float(metrics[m]["mean"]) for m in ("ATE", "RTE", "ROT")}
+        if fusion:
+            out["report"] = prior_report(trajectory, seq)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--checkpoint", default="remote_ros/data/remote_sim.pt")
+    parser.add_argument("--frames", type=int, default=40)
+    parser.add_argument("--cases", nargs="+", choices=CASES, default=list(CASES))
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    print("| case | run | ATE mm | RTE mm | ROT deg |\n| --- | --- | --- | --- | --- |")
+    for case in args.cases:
+        result = floor_case(args.checkpoint, case_sequence(case, args.frames))
+        report = result["report"]
+        rows = [("fused", result["fused"]), ("raw", result["raw"])]
+        rows += [(name, v) for name, v in report["priors"].items() if "missing" not in v]
+        for name, values in rows:
+            print(f"| {case} | {name} | {values['ATE'] * 1e3:.3f} | {values['RTE'] * 1e3:.3f} "
+                  f"| {values['ROT']:.3f} |")  # fmt: skip
+        ratios = report["ratio_to_best_prior"]
+        raw = {m: result["fused"][m] / result["raw"][m] for m in ("ATE", "RTE", "ROT")}
+        print(
+            f"| {case} | fused / better prior | {ratios['ATE']:.2f} | {ratios['RTE']:.2f} "
+            f"| {ratios['ROT']:.2f} |\n| {case} | fused / raw | {raw['ATE']:.2f} | "
+            f"{raw['RTE']:.2f} | {raw['ROT']:.2f} |"
+        )
+        print(f"<!-- {case}: label_free {report['label_free']}, covariance "
+              f"{report['covariance']} -->", file=sys.stderr)  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
