@@ -8,7 +8,8 @@ vector rad; `remote_core.motion_prior.pose_to_motion`), three levels:
   ``eta ~ N(0, Q)``; the anchor ``mu`` is the checkpoint's training motion prior (its mean
   per-pair motion, scaled to the pair's span), or zero motion without one;
 * the pair's own motion ``m_t = v_t + w``, ``w ~ N(0, S)``: the pair-to-pair jitter, S from the
-  training prior's spread (or `FusionSettings.default_jitter_std` without one);
+  training prior's ``jitter_std`` (its spread where it has none; without a prior
+  `FusionSettings.default_jitter_std`); the velocity starts with the prior's spread;
 * the network's measurement ``z_t = m_t + e``, ``e ~ N(0, R_t)`` with ``R_t`` the network's
   per-pair variance (``2 b^2`` of its Laplace head) times the label-free image check's
   inflation (`image_inflation`: the prediction does not explain the measured flow), and at
@@ -138,7 +139,12 @@ class MotionFilter:
     def reset(self) -> None:
         """Forget the past: the velocity back to the anchor (training prior or zero motion)."""
         self._velocity = self.anchor(self._reference_stride())
-        self._velocity_var = self.jitter(self._reference_stride()).copy()
+        stride = self._reference_stride()
+        spread = None if self.training_prior is None else self.training_prior.std
+        # The velocity starts as uncertain as the training motion spreads (or as S).
+        self._velocity_var = (
+            self.jitter(stride).copy() if spread is None else np.square(np.maximum(spread, 1e-9))
+        )
         self._innovation_power = np.zeros(6)
         self.pairs = 0
 
@@ -158,6 +164,8 @@ class MotionFilter:
         """S [6] for a pair of ``span`` frame periods (spread scaled with the span)."""
         if self.training_prior is None:
             std = np.asarray(self.settings.default_jitter_std)
+        elif self.training_prior.jitter_std is not None:
+            std = np.maximum(np.asarray(self.training_prior.jitter_std), 1e-9)
         else:
             std = np.maximum(self.training_prior.std, 1e-9)
         return np.square(std * (span / self._reference_stride()))

@@ -68,6 +68,10 @@ class MotionPrior:
     """How many pairs it was fitted on."""
     source: str = ""
     """What it was fitted on, in words (e.g. the training data specs)."""
+    jitter_std: tuple[float, ...] | None = None
+    """Per-component standard deviation [6] of the change of the motion from one pair to the
+    next within a sequence (translation m, rotation vector rad), over sqrt(2): how far a pair
+    strays from constant velocity. None when not fitted (`std` stands in for it)."""
 
     def __post_init__(self) -> None:
         for name in _VECTOR_FIELDS:
@@ -79,6 +83,13 @@ class MotionPrior:
             if "std" in name and min(values) < 0:
                 raise MotionPriorError(f"MotionPrior.{name}: negative spread {values}")
             object.__setattr__(self, name, values)
+        if self.jitter_std is not None:
+            jitter = tuple(float(v) for v in self.jitter_std)
+            if len(jitter) != 6 or not all(math.isfinite(v) and v >= 0 for v in jitter):
+                raise MotionPriorError(
+                    f"MotionPrior.jitter_std: expected 6 finite numbers >= 0, got {jitter}"
+                )
+            object.__setattr__(self, "jitter_std", jitter)
         if int(self.stride) < 1 or int(self.pairs) < 1:
             raise MotionPriorError(
                 f"MotionPrior: stride and pairs must be >= 1, got {self.stride}, {self.pairs}"
@@ -112,6 +123,7 @@ class MotionPrior:
             "stride": self.stride,
             "pairs": self.pairs,
             "source": self.source,
+            "jitter_std": None if self.jitter_std is None else list(self.jitter_std),
         }
 
     @classmethod
@@ -127,13 +139,20 @@ class MotionPrior:
         if missing:
             raise MotionPriorError(f"checkpoint metadata {METADATA_KEY!r}: lacks {missing}")
         try:
-            return cls(**{key: data[key] for key in needed}, source=str(data.get("source", "")))
+            return cls(
+                **{key: data[key] for key in needed},
+                source=str(data.get("source", "")),
+                jitter_std=data.get("jitter_std"),
+            )
         except (TypeError, ValueError) as exc:
             raise MotionPriorError(f"checkpoint metadata {METADATA_KEY!r}: {exc}") from None
 
 
 def fit_motion_prior(
-    relative_poses: Iterable[ArrayLike] | ArrayLike, stride: int, source: str = ""
+    relative_poses: Iterable[ArrayLike] | ArrayLike,
+    stride: int,
+    source: str = "",
+    jitter_std: ArrayLike | None = None,
 ) -> MotionPrior:
     """The mean and per-axis spread of ``relative_poses`` ([N, 4, 4] ``inv(T_a) @ T_b`` at
     ``stride`` frame periods), as a `MotionPrior`. MotionPriorError for no pairs or non-finite
@@ -158,6 +177,7 @@ def fit_motion_prior(
         stride=stride,
         pairs=len(poses),
         source=source,
+        jitter_std=None if jitter_std is None else tuple(np.asarray(jitter_std, float)),
     )
 
 
@@ -184,8 +204,16 @@ def fit_sequences_prior(sequences: Iterable[Any], stride: int, source: str = "")
     """`fit_motion_prior` over every ``stride``-pair with valid ground truth of ``sequences``
     (objects with ``poses`` [M, 4, 4] T_world_cam and ``valid`` [M], as `remote_core.data`
     sequences have). MotionPriorError when they hold no such pair."""
-    parts = [sequence_relative_poses(seq.poses, seq.valid, stride) for seq in sequences]
+    parts, changes = [], []
+    for seq in sequences:
+        relative = sequence_relative_poses(seq.poses, seq.valid, stride)
+        parts.append(relative)
+        motion = pose_to_motion(relative) if len(relative) else np.zeros((0, 6))
+        if len(motion) > stride:
+            # Consecutive pairs (i, i+k) and (i+k, i+2k); gaps from invalid frames are rare.
+            changes.append(motion[stride:] - motion[:-stride])
     relative = np.concatenate(parts) if parts else np.zeros((0, 4, 4))
     if len(relative) == 0:
         raise MotionPriorError(f"no pair at stride {stride} has valid ground truth at both ends")
-    return fit_motion_prior(relative, stride, source)
+    jitter = np.concatenate(changes).std(axis=0) / math.sqrt(2.0) if changes else None
+    return fit_motion_prior(relative, stride, source, jitter)

@@ -63,3 +63,15 @@ def test_fit_sequences_skips_invalid_ends():
     prior = fit_sequences_prior([Seq()], stride=2)
     assert prior.pairs == 7
     assert prior.translation_m[2] == pytest.approx(2e-3)
+
+
+def test_jitter_is_the_pair_to_pair_change_not_the_spread_across_sequences() -> None:
+    class Seq:
+        def __init__(self, speed: float) -> None:
+            self.poses = np.stack([_pose([0, 0, speed * i], [0, 0, 0]) for i in range(12)])
+            self.valid = np.ones(12, bool)
+
+    prior = fit_sequences_prior([Seq(1e-3), Seq(3e-3)], stride=2)
+    assert prior.translation_std_m[2] == pytest.approx(2e-3)  # across the two speeds
+    np.testing.assert_allclose(prior.jitter_std, 0.0, atol=1e-12)  # each one is constant
+    assert MotionPrior.from_metadata(prior.to_metadata()) == prior
