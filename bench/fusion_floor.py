@@ -75,13 +75,40 @@ def floor_case(checkpoint: str, seq: InMemorySequence) -> dict[str, Any]:
     return out
 
 
+def calibration(checkpoint: str, frames: int, seeds: list[int]) -> int:
+    """Print the normalised-error variances of the fused pairs per seed and their mean."""
+    names = ("tx", "ty", "tz", "rx", "ry", "rz")
+    rows = []
+    print("| seed | pairs | " + " | ".join(names) + " |\n|" + " --- |" * 8)
+    for seed in seeds:
+        result = floor_case(checkpoint, case_sequence("good", frames, seed))
+        covariance = result["report"]["covariance"]
+        values = [covariance["normalised_error_variance"][k] for k in names]
+        rows.append(values)
+        cells = " | ".join(f"{v:.2f}" for v in values)
+        print(f"| {seed} | {covariance['pairs']} | {cells} |")
+    mean = np.mean(rows, axis=0)
+    print("| mean | | " + " | ".join(f"{v:.2f}" for v in mean) + f" |\noverall {mean.mean():.2f}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", default="remote_ros/data/remote_sim.pt")
     parser.add_argument("--frames", type=int, default=40)
     parser.add_argument("--cases", nargs="+", choices=CASES, default=list(CASES))
+    parser.add_argument(
+        "--calibration",
+        nargs="+",
+        type=int,
+        metavar="SEED",
+        help="instead: the fused covariance's calibration on the good case at these seeds "
+        "(mean square of error / predicted std per component, per seed and over them)",
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
+    if args.calibration:
+        return calibration(args.checkpoint, args.frames, args.calibration)
     print("| case | run | ATE mm | RTE mm | ROT deg |\n| --- | --- | --- | --- | --- |")
     for case in args.cases:
         result = floor_case(args.checkpoint, case_sequence(case, args.frames))

@@ -47,7 +47,7 @@ _LOG_Q_TO_ROTATION_VECTOR = 2.0
 class FusionSettings:
     """Constants of the filter (module docstring); the defaults are the tracker's."""
 
-    velocity_persistence: float = 0.95
+    velocity_persistence: float = 1.0
     """``a``: how much of the velocity carries to the next pair (1: never reverts to mu)."""
     velocity_change: float = 0.1
     """Q as a fraction of S: how fast the velocity may change per pair."""

@@ -93,12 +93,13 @@ def test_fusion_chains_the_fused_motion_and_keeps_the_networks(model) -> None:
         assert answer.fusion is not None
         np.testing.assert_allclose(motion_to_pose(answer.fusion.motion), answer.relative)
         assert answer.covariance is not None and np.all(np.linalg.eigvalsh(answer.covariance) > 0)
-    # The first pair: R starts at S (times the image check's inflation), the prior's variance
-    # is S + a^2 P0 + q S with P0 = S.
+    # The first pair: the prior's variance is S + a^2 P0 + q S with P0 = S (no training prior),
+    # and the network's weight C / (C + R).
     settings, first = tracker.motion_filter.settings, results[0].fusion
-    prior_share = 1.0 + settings.velocity_persistence**2 + settings.velocity_change
-    weight = prior_share / (prior_share + first.image_inflation)
-    np.testing.assert_allclose(first.network_weight, weight)
+    share = 1.0 + settings.velocity_persistence**2 + settings.velocity_change
+    np.testing.assert_allclose(first.prior_variance, share * tracker.motion_filter.jitter(2.0))
+    c, r = first.prior_variance, first.network_variance
+    np.testing.assert_allclose(first.network_weight, c / (c + r))
     chained = chain_poses(np.eye(4), np.stack([a.relative for a in results]))[1:]
     np.testing.assert_allclose(np.stack([a.pose for a in results]), chained, atol=1e-9)
     assert np.abs(np.stack([a.pose for a in results]) - expected).max() > 1e-5

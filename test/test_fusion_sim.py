@@ -1,0 +1,102 @@
+"""Fusion and the label-free checks on the simulator (slow): the floor and the calibration.
+
+The cases are bench/fusion_floor.py's (docs/results.md, "Priors and fusion"): held-out seeds,
+an uninformative network (noise frames), sub-pixel motion (0.15x the hand-held profile) and the
+randomised nasal scene the shipped file was trained for.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from remote_core.consistency import flow_explanation_ratio
+from remote_core.evaluate import prior_report, track_sequence
+from remote_core.geometry import relative_pose
+from remote_core.motion_prior import motion_to_pose, pose_to_motion
+from remote_core.sim import SimConfig, randomised_config, simulate
+from remote_core.sim.simulation import Simulation
+from remote_core.tracker_options import load_tracker
+from remote_core.train.sources import InMemorySequence
+from remote_ros.assets import default_checkpoint
+
+FRAMES = 40
+MARGIN = 1.1
+"""Fused may be at most this much worse than the better prior (ATE, RTE)."""
+
+
+def _sequence(case: str, seed: int = 7950, frames: int = FRAMES) -> InMemorySequence:
+    if case == "tiny":
+        config = randomised_config("nasal", seed + 1, frames, (160, 160))
+        config = dataclasses.replace(config, motion_scale=0.15)
+    else:
+        config = randomised_config("nasal", seed, frames, (160, 160))
+    rendered = list(simulate(config))
+    images = [f.rgb for f in rendered]
+    if case == "noise":
+        rng = np.random.default_rng(seed)
+        images = [rng.integers(0, 256, image.shape, dtype=np.uint8) for image in images]
+    return InMemorySequence(
+        name=case,
+        frames=images,
+        stamps_ns=np.array([f.stamp_ns for f in rendered], dtype=np.int64),
+        poses=np.stack([f.pose for f in rendered]),
+        K=config.intrinsics(),
+    )
+
+
+def _run(seq: InMemorySequence, fusion: bool):
+    torch.set_num_threads(1)
+    loaded = load_tracker(default_checkpoint(), fusion=fusion, threads=1, precision="fp32")
+    loaded.tracker.set_intrinsics(seq.K)
+    return track_sequence(loaded.tracker, seq)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+@pytest.mark.parametrize("case", ["noise", "tiny"])
+def test_fused_is_not_worse_than_the_better_prior_where_the_network_has_no_signal(case) -> None:
+    seq = _sequence(case)
+    report = prior_report(_run(seq, fusion=True), seq)
+    ratios = report["ratio_to_best_prior"]
+    assert ratios["ATE"] <= MARGIN and ratios["RTE"] <= MARGIN, report
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_the_image_check_on_the_simulators_exact_flow() -> None:
+    sim = Simulation(SimConfig(seed=3, frames=9, scene="colon", size=(96, 96)))
+    flow, valid = sim.flow(0, 4)
+    truth = relative_pose(sim.poses[0], sim.poses[4])
+    assert flow_explanation_ratio(flow, truth, sim.K, valid) < 0.05
+    wrong = pose_to_motion(truth)
+    wrong[3:] = -wrong[3:]
+    wrong[:3] = np.cross(wrong[:3], [0.0, 0.0, 1.0]) + wrong[:3]
+    assert flow_explanation_ratio(flow, motion_to_pose(wrong), sim.K, valid) > 0.3
+
+
+def _has_uncertainty_head() -> bool:
+    from remote_core.models.checkpoint import read_checkpoint
+
+    return bool(read_checkpoint(default_checkpoint())["config"].get("uncertainty_head", False))
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1800)
+@pytest.mark.skipif(
+    not _has_uncertainty_head(),
+    reason="the shipped checkpoint has no uncertainty head yet (docs/results.md: how to ship "
+    "runs/uncertainty/remote_sim_fused.pt)",
+)
+def test_the_fused_covariance_is_calibrated_on_held_out_seeds() -> None:
+    """Loosely (docs/results.md has the figure): over three held-out seeds, the mean of the
+    per-component variances of error / predicted std is within 0.5-2."""
+    variances = []
+    for seed in (7960, 7961, 7962):
+        seq = _sequence("good", seed=seed, frames=60)
+        report = prior_report(_run(seq, fusion=True), seq)
+        variances += list(report["covariance"]["normalised_error_variance"].values())
+    assert 0.5 <= float(np.mean(variances)) <= 2.0, variances
