@@ -8,7 +8,7 @@ vector rad; `remote_core.motion_prior.pose_to_motion`), three levels:
   ``eta ~ N(0, Q)``; the anchor ``mu`` is the checkpoint's training motion prior (its mean
   per-pair motion, scaled to the pair's span), or zero motion without one. The velocity starts
   at mu; by default ``a = 1``: it then follows the video's own motion and never reverts (on the
-  simulator, reverting to the training mean cost the sub-pixel-motion case 2x, docs/results.md);
+  simulator, reverting to the training mean cost the sub-pixel-motion case 1.8x, docs/results.md);
 * the pair's own motion ``m_t = v_t + w``, ``w ~ N(0, S)``: the pair-to-pair jitter, S from the
   training prior's ``jitter_std`` (its spread where it has none; without a prior
   `FusionSettings.default_jitter_std`); the velocity starts with the prior's spread;
