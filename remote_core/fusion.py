@@ -4,11 +4,14 @@ A small per-component filter over the pair motion ``m`` (6-vector: translation m
 vector rad; `remote_core.motion_prior.pose_to_motion`), three levels:
 
 * a velocity ``v`` (the motion per pair the camera keeps up, "constant velocity") follows a
-  random walk that reverts to an anchor: ``v_t = a v_{t-1} + (1 - a) mu + eta``,
+  random walk that may revert to an anchor: ``v_t = a v_{t-1} + (1 - a) mu + eta``,
   ``eta ~ N(0, Q)``; the anchor ``mu`` is the checkpoint's training motion prior (its mean
-  per-pair motion, scaled to the pair's span), or zero motion without one;
+  per-pair motion, scaled to the pair's span), or zero motion without one. The velocity starts
+  at mu; by default ``a = 1``: it then follows the video's own motion and never reverts (on the
+  simulator, reverting to the training mean cost the sub-pixel-motion case 1.8x, docs/results.md);
 * the pair's own motion ``m_t = v_t + w``, ``w ~ N(0, S)``: the pair-to-pair jitter, S from the
-  training prior's spread (or `FusionSettings.default_jitter_std` without one);
+  training prior's ``jitter_std`` (its spread where it has none; without a prior
+  `FusionSettings.default_jitter_std`); the velocity starts with the prior's spread;
 * the network's measurement ``z_t = m_t + e``, ``e ~ N(0, R_t)`` with ``R_t`` the network's
   per-pair variance (``2 b^2`` of its Laplace head) times the label-free image check's
   inflation (`image_inflation`: the prediction does not explain the measured flow), and at
@@ -46,7 +49,7 @@ _LOG_Q_TO_ROTATION_VECTOR = 2.0
 class FusionSettings:
     """Constants of the filter (module docstring); the defaults are the tracker's."""
 
-    velocity_persistence: float = 0.95
+    velocity_persistence: float = 1.0
     """``a``: how much of the velocity carries to the next pair (1: never reverts to mu)."""
     velocity_change: float = 0.1
     """Q as a fraction of S: how fast the velocity may change per pair."""
@@ -138,7 +141,12 @@ class MotionFilter:
     def reset(self) -> None:
         """Forget the past: the velocity back to the anchor (training prior or zero motion)."""
         self._velocity = self.anchor(self._reference_stride())
-        self._velocity_var = self.jitter(self._reference_stride()).copy()
+        stride = self._reference_stride()
+        spread = None if self.training_prior is None else self.training_prior.std
+        # The velocity starts as uncertain as the training motion spreads (or as S).
+        self._velocity_var = (
+            self.jitter(stride).copy() if spread is None else np.square(np.maximum(spread, 1e-9))
+        )
         self._innovation_power = np.zeros(6)
         self.pairs = 0
 
@@ -158,6 +166,8 @@ class MotionFilter:
         """S [6] for a pair of ``span`` frame periods (spread scaled with the span)."""
         if self.training_prior is None:
             std = np.asarray(self.settings.default_jitter_std)
+        elif self.training_prior.jitter_std is not None:
+            std = np.maximum(np.asarray(self.training_prior.jitter_std), 1e-9)
         else:
             std = np.maximum(self.training_prior.std, 1e-9)
         return np.square(std * (span / self._reference_stride()))
@@ -242,14 +252,33 @@ def accumulate_covariance(
     """The pose covariance [6, 6] after chaining one relative pose: the previous pose's
     ``covariance`` (in its own body frame, [t, rotation vector]) carried through ``relative``
     [4, 4] (the adjoint of its inverse) plus the pair's diagonal ``variance`` [6]."""
-    T = np.asarray(relative, dtype=np.float64)
-    R, t = T[:3, :3], T[:3, 3]
     # Body-frame perturbations: Ad(inv(T)) maps the previous frame's to the new frame's.
-    Rt = R.T
-    skew = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
-    adjoint = np.zeros((6, 6))
-    adjoint[:3, :3] = Rt
-    adjoint[:3, 3:] = -Rt @ skew
-    adjoint[3:, 3:] = Rt
-    carried = adjoint @ np.asarray(covariance, dtype=np.float64) @ adjoint.T
+    carry = adjoint(np.linalg.inv(np.asarray(relative, dtype=np.float64)))
+    carried = carry @ np.asarray(covariance, dtype=np.float64) @ carry.T
     return carried + np.diag(np.asarray(variance, dtype=np.float64))
+
+
+def adjoint(T: ArrayLike) -> NDArray[np.float64]:
+    """The 6x6 adjoint of pose ``T`` [4, 4] over [t, rotation vector] perturbations:
+    ``T @ exp(delta) = exp(adjoint(T) @ delta) @ T``."""
+    T = np.asarray(T, dtype=np.float64)
+    R, t = T[:3, :3], T[:3, 3]
+    skew = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+    out = np.zeros((6, 6))
+    out[:3, :3] = R
+    out[:3, 3:] = skew @ R
+    out[3:, 3:] = R
+    return out
+
+
+def world_covariance(
+    covariance: ArrayLike, T_world_cam: ArrayLike, T_base_cam: ArrayLike | None = None
+) -> NDArray[np.float64]:
+    """The pose covariance as ROS odometry reads it: position and rotation errors of the
+    tracked frame B (``T_world_B = T_world_cam @ inv(T_base_cam)``; None: B is the camera)
+    along the world axes, from the tracker's camera-frame ``covariance`` [6, 6]."""
+    X = np.eye(4) if T_base_cam is None else np.asarray(T_base_cam, dtype=np.float64)
+    in_base = adjoint(X) @ np.asarray(covariance, dtype=np.float64) @ adjoint(X).T
+    T_world_B = np.asarray(T_world_cam, dtype=np.float64) @ np.linalg.inv(X)
+    rotate = np.kron(np.eye(2), T_world_B[:3, :3])
+    return rotate @ in_base @ rotate.T
