@@ -32,6 +32,7 @@ from msg_bridge.stamp import stamp_to_ns
 from msg_bridge.types import rclpy_types
 from remote_core.frames import prepare_frame
 from remote_core.tracker import Tracker
+from remote_core.tracker_options import load_tracker
 from remote_ros.testing.frame_publisher import synthetic_frame
 from remote_ros.testing.node_harness import tiny_checkpoint
 from remote_ros.testing.ros_util import Collector, diagnostic_values, ros_node, spin_until
@@ -173,7 +174,7 @@ def diagnostics_now(node: TrackerNode, executor, out) -> tuple[DiagnosticStatus,
 
 
 def offline(checkpoint: Path, frames, **options) -> list[tuple[int, np.ndarray]]:
-    tracker = Tracker.from_checkpoint(checkpoint, frame_stride=2, precision="fp32", **options)
+    tracker = load_tracker(checkpoint, frame_stride=2, precision="fp32", **options).tracker
     return [(a.stamp_ns, a.pose) for a in tracker.run(frames) if a.is_estimate]
 
 
