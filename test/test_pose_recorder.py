@@ -1,27 +1,45 @@
-"""pose_recorder over real DDS; recorded bags read back with the independent mcap reader."""
+"""pose_recorder; recorded bags read back with the independent mcap reader.
+
+The recorder runs as its own process over real DDS (slow set), and in the test process (the
+default set's siblings): its `main` in the test's main thread with the talker on its own rclpy
+context in a thread, or `PoseRecorder` and `BagPlayer` nodes side by side. No check waits on a
+sleep: each waits for a condition, with a deadline that only a failure reaches.
+"""
 
 from __future__ import annotations
 
+import os
 import signal
+import threading
 import time
+from collections.abc import Callable, Iterator
+from contextlib import closing, contextmanager
 from pathlib import Path
 
 import numpy as np
 import pytest
+import rclpy
 import yaml
 from geometry_msgs.msg import PoseStamped
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from std_msgs.msg import String
 
-from remote_ros import pose_recorder
+from msg_bridge.bag import open_bag
+from remote_ros import bag_player, pose_recorder
+from remote_ros.bag_tools import stop_on_signals
 from remote_ros.testing.ros_util import JAZZY, finish, ros_node, spin_until, start, write_bag
 
 S = 1_000_000_000
 POSE_TYPE = "geometry_msgs/msg/PoseStamped"
+WAIT_S = 60.0  # for a condition; never reached unless the test fails
+BEST_EFFORT = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 
 def pose(i: int) -> PoseStamped:
@@ -58,30 +76,51 @@ def read_mcap(bag: Path) -> list[tuple[str, str, int, bytes, object]]:
         ]
 
 
-def test_recorder_records_what_a_publisher_sends(tmp_path: Path) -> None:
-    out = tmp_path / "runs" / "poses"
-    recorder = start(
-        "pose_recorder", "-o", str(out), "--topics", "/remote_tracker/pose", "--count", "10"
-    )
+@contextmanager
+def talking(work: Callable[[Node, SingleThreadedExecutor], None]) -> Iterator[None]:
+    """Run ``work(node, executor)`` in a thread, on a node of its own rclpy context, while the
+    block runs; the node lives until the block ends (a best-effort sample still in flight is
+    lost when its publisher goes). An error of ``work`` is raised after the block."""
+    errors: list[BaseException] = []
+    leave = threading.Event()
+
+    def run() -> None:
+        with ros_node("talker") as (node, executor):
+            try:
+                work(node, executor)
+            except BaseException as exc:  # re-raised in the test's thread
+                errors.append(exc)
+            leave.wait(WAIT_S)
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        leave.set()
+        thread.join(WAIT_S)
+    if errors:
+        raise errors[0]
+
+
+def sent_poses() -> list[bytes]:
     # Published pre-serialized: publishing a message object does not zero the CDR alignment
     # padding, so those bytes would differ from serialize_message()'s from run to run.
-    sent = [serialize_message(pose(i)) for i in range(10)]
-    with ros_node("talker") as (node, executor):
-        time.sleep(0.5)  # the recorder is up and waiting before the publisher appears
-        publisher = node.create_publisher(
-            PoseStamped,
-            "/remote_tracker/pose",
-            QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT),
-        )
-        assert spin_until(executor, lambda: publisher.get_subscription_count() > 0, 30)
-        before_ns = time.time_ns()
-        for payload in sent:
-            publisher.publish(payload)
-            time.sleep(0.02)
-        code, log = finish(recorder)
-        after_ns = time.time_ns()
-    assert code == 0, log
-    assert "wrote" in log and "10 messages" in log
+    return [serialize_message(pose(i)) for i in range(10)]
+
+
+def publish_when_recorder_is_up(node: Node, executor, sent: list[bytes]) -> None:
+    """Once the recorder is on the graph, a best-effort publisher appears (the recorder must
+    find it) and sends ``sent`` when matched: ten messages, as deep as the recorder's queue."""
+    assert spin_until(executor, lambda: "pose_recorder" in node.get_node_names(), WAIT_S)
+    publisher = node.create_publisher(PoseStamped, "/remote_tracker/pose", BEST_EFFORT)
+    assert spin_until(executor, lambda: publisher.get_subscription_count() > 0, WAIT_S)
+    for payload in sent:
+        publisher.publish(payload)
+
+
+def check_pose_bag(out: Path, sent: list[bytes], before_ns: int, after_ns: int) -> None:
+    """The bag at ``out`` holds ``sent`` on /remote_tracker/pose, received in between."""
     records = read_mcap(out)
     assert [r[0] for r in records] == ["/remote_tracker/pose"] * 10
     assert {r[1] for r in records} == {"geometry_msgs/msg/PoseStamped"}
@@ -101,6 +140,43 @@ def test_recorder_records_what_a_publisher_sends(tmp_path: Path) -> None:
     assert [p.name for p in out.parent.iterdir()] == ["poses"]  # no staging left behind
 
 
+@pytest.mark.slow  # a recorder process over DDS; in the default set: test_..._in_process below
+@pytest.mark.e2e
+def test_recorder_records_what_a_publisher_sends(tmp_path: Path) -> None:
+    out = tmp_path / "runs" / "poses"
+    recorder = start(
+        "pose_recorder", "-o", str(out), "--topics", "/remote_tracker/pose", "--count", "10"
+    )
+    sent = sent_poses()
+    with ros_node("talker") as (node, executor):
+        before_ns = time.time_ns()
+        publish_when_recorder_is_up(node, executor, sent)
+        code, log = finish(recorder)
+        after_ns = time.time_ns()
+    assert code == 0, log
+    assert "wrote" in log and "10 messages" in log
+    check_pose_bag(out, sent, before_ns, after_ns)
+
+
+def test_recorder_records_what_a_publisher_sends_in_process(
+    tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """The recorder's main in this process (stops at --count; --duration is the deadline)."""
+    out = tmp_path / "runs" / "poses"
+    sent = sent_poses()
+    argv = [pose_recorder.PROG, "-o", str(out), "--topics", "/remote_tracker/pose"]
+    before_ns = time.time_ns()
+    with talking(lambda node, executor: publish_when_recorder_is_up(node, executor, sent)):
+        code = pose_recorder.main([*argv, "--count", "10", "--duration", str(WAIT_S)])
+    after_ns = time.time_ns()
+    log = capfd.readouterr().err
+    assert code == 0, log
+    assert "wrote" in log and "10 messages" in log
+    check_pose_bag(out, sent, before_ns, after_ns)
+
+
+@pytest.mark.slow  # recorder processes over DDS; in the default set: the two tests below
+@pytest.mark.e2e
 def test_sigterm_finalises_and_sigkill_leaves_no_bag(tmp_path: Path) -> None:
     args = ["--topics", "/chatter=std_msgs/msg/String", "--qos", "reliable"]
     finalised = start("pose_recorder", "-o", str(tmp_path / "kept"), *args)
@@ -121,6 +197,50 @@ def test_sigterm_finalises_and_sigkill_leaves_no_bag(tmp_path: Path) -> None:
     assert not (tmp_path / "killed").exists()
     (staging,) = tmp_path.glob(".killed.recording-*")
     assert not list(staging.rglob("metadata.yaml"))
+
+
+def test_sigterm_and_sigint_ask_to_stop() -> None:
+    """What SIGTERM does to the recorder: the stop event it spins on is set (the process
+    lives on to finalise the bag), and the previous handler is back afterwards."""
+    before = signal.getsignal(signal.SIGTERM)
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        with stop_on_signals() as stop:
+            os.kill(os.getpid(), sig)
+            assert stop.wait(WAIT_S)
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_a_finished_recording_is_committed_and_an_unfinished_one_leaves_no_bag(
+    tmp_path: Path,
+) -> None:
+    """Two recorder nodes in this process take the same five reliable messages; one bag is
+    committed (what a stop does), the other never is (what SIGKILL leaves): nothing at its
+    output, and no metadata.yaml in its staging directory."""
+    rclpy.init()
+    try:
+        request = pose_recorder.TopicRequest.parse("/chatter=std_msgs/msg/String")
+        bags = [pose_recorder.StagedBag(tmp_path / name) for name in ("kept", "killed")]
+        recorders = [pose_recorder.PoseRecorder([request], bag, qos="reliable") for bag in bags]
+        executor = SingleThreadedExecutor()
+        for recorder in recorders:
+            executor.add_node(recorder)
+        node = rclpy.create_node("talker")
+        publisher = node.create_publisher(String, "/chatter", RELIABLE)
+        assert spin_until(executor, lambda: publisher.get_subscription_count() >= 2, WAIT_S)
+        for i in range(5):
+            publisher.publish(String(data=f"hello {i}"))
+        assert spin_until(executor, lambda: all(r.recorded.total() == 5 for r in recorders), WAIT_S)
+        bags[0].commit()
+        executor.shutdown()
+        for each in (*recorders, node):
+            each.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    assert [r[4].data for r in read_mcap(tmp_path / "kept")] == [f"hello {i}" for i in range(5)]
+    assert not (tmp_path / "killed").exists()
+    (staging,) = tmp_path.glob(".killed.recording-*")
+    assert list(staging.rglob("*.mcap")) and not list(staging.rglob("metadata.yaml"))
+    bags[1].abandon()
 
 
 def test_recorder_refuses_an_existing_output(
@@ -172,9 +292,11 @@ def _bag_messages() -> list[tuple[str, str, int, object]]:
     return messages
 
 
-@pytest.mark.e2e
-def test_player_to_recorder_round_trip_keeps_payload_bytes(tmp_path: Path) -> None:
-    bag = tmp_path / "in"
+ROUND_TRIP_TOPICS = ["/camera/image_raw", "/ground_truth/pose"]
+
+
+def round_trip_bag(bag: Path) -> Path:
+    """_bag_messages() and one message of a type no installed package defines."""
     with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
         connections = {}
         for topic, type_name, stamp_ns, msg in _bag_messages():
@@ -185,10 +307,38 @@ def test_player_to_recorder_round_trip_keeps_payload_bytes(tmp_path: Path) -> No
             "/vendor/blob", "vendor_msgs/msg/Blob", msgdef="uint8 v", rihs01="RIHS01_" + "0" * 64
         )
         writer.write(custom, 100 * S, b"\x00\x01\x00\x00\x07")
-    topics = ["/camera/image_raw", "/ground_truth/pose"]
+    return bag
+
+
+def check_round_trip(bag: Path, out: Path, padded: bool = True) -> None:
+    """The recorded bag ``out`` holds the payload bytes of ``bag``'s two topics, in order;
+    ``padded``: zero-padded to a multiple of 4 bytes, as Fast DDS hands them over between
+    participants (within one, as between two nodes of one context, they come unpadded)."""
+    records = read_mcap(out)
+    with Reader(bag) as reader:
+        sent = {
+            t: [(c.msgtype, bytes(d)) for c, _, d in reader.messages() if c.topic == t]
+            for t in ROUND_TRIP_TOPICS
+        }
+    assert {len(data) % 4 for _, data in sent["/camera/image_raw"]} == {0, 1, 2, 3}
+    for topic in ROUND_TRIP_TOPICS:
+        expected = [
+            (msgtype, data + bytes(-len(data) % 4 if padded else 0))
+            for msgtype, data in sent[topic]
+        ]
+        assert [(r[1], r[3]) for r in records if r[0] == topic] == expected
+    images = [r[4] for r in records if r[0] == "/camera/image_raw"]
+    assert [bytes(m.data) for m in images] == [bytes(range(i, i + 9 * (1 + i))) for i in range(6)]
+
+
+@pytest.mark.slow  # player and recorder processes over DDS; in the default set: the sibling below
+@pytest.mark.e2e
+def test_player_to_recorder_round_trip_keeps_payload_bytes(tmp_path: Path) -> None:
+    bag = round_trip_bag(tmp_path / "in")
     recorder = start(
-        "pose_recorder", "-o", str(tmp_path / "out"), "--topics", *topics, "--count", "12"
-    )
+        "pose_recorder", "-o", str(tmp_path / "out"), "--topics", *ROUND_TRIP_TOPICS,
+        "--count", "12",
+    )  # fmt: skip
     player = start(
         "bag_player", str(bag), "--acked", "--wait-for-subscribers", "1", "--wait-timeout", "60"
     )
@@ -197,19 +347,48 @@ def test_player_to_recorder_round_trip_keeps_payload_bytes(tmp_path: Path) -> No
     assert player_code == 0, player_log
     assert "skipping /vendor/blob (1 messages): vendor_msgs/msg/Blob" in player_log
     assert recorder_code == 0, recorder_log
-    records = read_mcap(tmp_path / "out")
-    with Reader(bag) as reader:
-        sent = {
-            t: [(c.msgtype, bytes(d)) for c, _, d in reader.messages() if c.topic == t]
-            for t in topics
-        }
-    assert {len(data) % 4 for _, data in sent["/camera/image_raw"]} == {0, 1, 2, 3}
-    for topic in topics:
-        # Fast DDS hands over serialized payloads zero-padded to a multiple of 4 bytes.
-        expected = [(msgtype, data + bytes(-len(data) % 4)) for msgtype, data in sent[topic]]
-        assert [(r[1], r[3]) for r in records if r[0] == topic] == expected
-    images = [r[4] for r in records if r[0] == "/camera/image_raw"]
-    assert [bytes(m.data) for m in images] == [bytes(range(i, i + 9 * (1 + i))) for i in range(6)]
+    check_round_trip(bag, tmp_path / "out")
+
+
+def test_player_to_recorder_round_trip_keeps_payload_bytes_in_process(tmp_path: Path) -> None:
+    """`BagPlayer` (--acked, in a thread) and `PoseRecorder` (spun here) in this process."""
+    bag = round_trip_bag(tmp_path / "in")
+    out = tmp_path / "out"
+    rclpy.init()
+    try:
+        requests = [pose_recorder.TopicRequest.parse(t) for t in ROUND_TRIP_TOPICS]
+        staged = pose_recorder.StagedBag(out)
+        recorder = pose_recorder.PoseRecorder(requests, staged, count=12)
+        executor = SingleThreadedExecutor()
+        executor.add_node(recorder)
+        stop = threading.Event()
+        with closing(open_bag(bag)) as reader:
+            topics, warnings = bag_player.select_topics(reader)
+            options = bag_player.PlayOptions(acked=True, wait_for_subscribers=1)
+            player = bag_player.BagPlayer(topics, options)
+            sent: dict = {}
+
+            def play() -> None:
+                player.wait_for_subscribers(stop)
+                sent.update(player.play(reader, stop))
+
+            thread = threading.Thread(target=play, daemon=True)
+            thread.start()
+            recorded = spin_until(executor, lambda: recorder.done, WAIT_S)
+            stop.set()
+            thread.join()
+        assert recorded, dict(recorder.recorded)
+        staged.commit()
+        assert sent == {topic: 6 for topic in ROUND_TRIP_TOPICS}
+        blob = "skipping /vendor/blob (1 messages): vendor_msgs/msg/Blob"
+        assert [w for w in warnings if w.startswith(blob)] == warnings, warnings
+        assert len(warnings) == 1
+        executor.shutdown()
+        player.destroy_node()
+        recorder.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    check_round_trip(bag, out, padded=False)
 
 
 @pytest.mark.slow
