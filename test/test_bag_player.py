@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import signal
+import threading
 import time
 from contextlib import closing
 from pathlib import Path
@@ -249,14 +250,32 @@ def test_acked_mode_never_waits_for_the_clock(
     assert set(timed.times_ns) == {began_ns}
 
 
-def test_player_loops_publishes_clock_offers_recorded_qos_and_stops_on_sigint(
-    tmp_path: Path,
-) -> None:
-    bag = write_bag(
-        tmp_path / "bag",
+def _looped_bag(path: Path) -> Path:
+    """Five poses 50 ms apart on /a, recorded from a reliable, transient-local publisher."""
+    return write_bag(
+        path,
         [("/a", POSE, BAG_START_NS + i * S // 20, pose_msg(i)) for i in range(5)],
         offers={"/a": [offer(QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL)]},
     )
+
+
+def _check_looped(publisher, xs: list[float], clock_ns: list[int]) -> None:
+    """The offer on /a is the recorded one, the passes repeat the bag, /clock jumps back."""
+    assert publisher.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+    assert publisher.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    assert xs[:13] == [0.0, 1.0, 2.0, 3.0, 4.0] * 2 + [0.0, 1.0, 2.0]
+    clock = np.array(clock_ns) - BAG_START_NS
+    assert len(clock) > 10
+    assert clock.min() >= 0 and clock.max() <= S // 5  # never past the last message
+    assert (np.diff(clock) < 0).sum() >= 2  # time jumps back at each new pass
+
+
+@pytest.mark.slow  # a player process over DDS; in the default set: test_..._in_process below
+@pytest.mark.e2e
+def test_player_loops_publishes_clock_offers_recorded_qos_and_stops_on_sigint(
+    tmp_path: Path,
+) -> None:
+    bag = _looped_bag(tmp_path / "bag")
     xs: list[float] = []
     clock_ns: list[int] = []
     with ros_node("listener") as (node, executor):
@@ -285,13 +304,57 @@ def test_player_loops_publishes_clock_offers_recorded_qos_and_stops_on_sigint(
     assert code == 0, log
     assert "sent" in log
     assert publisher.node_name == "looper"
-    assert publisher.qos_profile.reliability == ReliabilityPolicy.RELIABLE
-    assert publisher.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
-    assert xs[:13] == [0.0, 1.0, 2.0, 3.0, 4.0] * 2 + [0.0, 1.0, 2.0]
-    clock = np.array(clock_ns) - BAG_START_NS
-    assert len(clock) > 10
-    assert clock.min() >= 0 and clock.max() <= S // 5  # never past the last message
-    assert (np.diff(clock) < 0).sum() >= 2  # time jumps back at each new pass
+    _check_looped(publisher, xs, clock_ns)
+
+
+def test_player_loops_publishes_clock_offers_recorded_qos_and_stops_in_process(
+    tmp_path: Path,
+) -> None:
+    """The same bag and options, `BagPlayer` playing in a thread of this process until its
+    stop event is set (what SIGINT sets in the executable), a listener spun here."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    bag = _looped_bag(tmp_path / "bag")
+    xs: list[float] = []
+    clock_ns: list[int] = []
+    options = bag_player.PlayOptions(
+        loop=True, clock_hz=100.0, wait_for_subscribers=1, wait_topics=("/a",)
+    )
+    rclpy.init()
+    try:
+        node = rclpy.create_node("listener")
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        node.create_subscription(PoseStamped, "/a", lambda m: xs.append(m.pose.position.x), 100)
+        node.create_subscription(
+            Clock, "/clock", lambda m: clock_ns.append(m.clock.sec * S + m.clock.nanosec), BE
+        )
+        stop = threading.Event()
+        with closing(open_bag(bag)) as reader:
+            topics, _ = bag_player.select_topics(reader)
+            player = bag_player.BagPlayer(topics, options)
+            sent: dict = {}
+
+            def play() -> None:
+                player.wait_for_subscribers(stop)
+                sent.update(player.play(reader, stop))
+
+            thread = threading.Thread(target=play, daemon=True)
+            thread.start()
+            looped = spin_until(executor, lambda: len(xs) >= 13, 30)
+            (publisher,) = node.get_publishers_info_by_topic("/a")
+            stop.set()
+            thread.join(30)
+        assert looped, xs
+        assert not thread.is_alive() and sent["/a"] >= 13
+        player.destroy_node()
+        executor.shutdown()
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    assert publisher.node_name == "bag_player"
+    _check_looped(publisher, xs, clock_ns)
 
 
 @pytest.mark.slow  # wall-clock timing; the logic: test_acked_mode_never_waits_for_the_clock
@@ -332,10 +395,21 @@ def _truncated(tmp_path: Path) -> Path:
     return bag
 
 
+@pytest.mark.slow  # a player process; in the default set: test_..._in_process below
 def test_truncated_bag_is_one_line_error_not_traceback(tmp_path: Path) -> None:
     code, log = finish(start("bag_player", str(_truncated(tmp_path))), timeout_s=60)
     assert code == 2, log
     assert "Traceback" not in log
+    assert log.strip().startswith("bag_player: error:") and "cannot read the bag" in log
+    assert len(log.strip().splitlines()) == 1
+
+
+def test_truncated_bag_is_one_line_error_not_traceback_in_process(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The player's main in this process: exit status 2 and one line, no exception."""
+    assert bag_player.main([bag_player.PROG, str(_truncated(tmp_path))]) == 2
+    log = capsys.readouterr().err
     assert log.strip().startswith("bag_player: error:") and "cannot read the bag" in log
     assert len(log.strip().splitlines()) == 1
 
