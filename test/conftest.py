@@ -1,7 +1,8 @@
 """Shared fixtures: every test gets its own ROS domain and localhost-only discovery, and no ONNX
 Runtime build cache (each build is made anew, as a test expects; the cache's own test turns it
 on); one torch thread where asked; the small random REMOTE net of the backend and pipeline
-tests; the `remote` command run in-process.
+tests; the tiny tracker checkpoint file, built once per session (read it, never change it); the
+`remote` command run in-process.
 
 Under pytest-xdist (`scripts/run_tests.sh --default-set`) each worker draws its domain ids from
 its own residue class, so two tests running at once on two workers never share a domain, and
@@ -10,6 +11,7 @@ only contend)."""
 
 import os
 import random
+from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
@@ -72,6 +74,16 @@ def remote64():
     torch.manual_seed(0)
     yield build_model(get_config("remote", input_size=(64, 64))).eval()
     torch.set_num_threads(saved)
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoint_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """`node_harness.tiny_checkpoint` (the random 64x64 REMOTE net, seed 0, fp16) saved once
+    per session (per xdist worker) and shared: tests read it and never write to it (one that
+    changes a checkpoint copies it first)."""
+    from remote_ros.testing.node_harness import tiny_checkpoint
+
+    return tiny_checkpoint(tmp_path_factory.mktemp("tiny_checkpoint") / "tiny.pt")
 
 
 @pytest.fixture

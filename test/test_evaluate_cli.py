@@ -1,9 +1,14 @@
-"""`remote evaluate` end to end: simulate -> convert -> evaluate with a tiny random checkpoint."""
+"""`remote evaluate` end to end: simulate -> convert -> evaluate with a tiny random checkpoint.
+
+The commands run in this process (`remote_ros.cli.main`, output captured); the `remote`
+executable itself: test_package_layout.py."""
 
 from __future__ import annotations
 
+import io
 import json
-import subprocess
+from contextlib import redirect_stderr, redirect_stdout
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -19,11 +24,23 @@ from remote_core.models import build_model, get_config
 from remote_core.models.checkpoint import save_checkpoint
 from remote_core.tracker import Tracker
 from remote_core.tum import read_tum
-from remote_ros.testing.ros_util import run_executable
 
 
-def _remote(*args: str) -> subprocess.CompletedProcess[str]:
-    return run_executable("remote", *args, timeout_s=240)
+def _remote(*args: str) -> SimpleNamespace:
+    """`remote ARGS` in this process: SimpleNamespace(returncode, stdout, stderr); torch's
+    thread count, which the commands set, is restored."""
+    from remote_ros.cli import main
+
+    threads = torch.get_num_threads()
+    stdout, stderr = io.StringIO(), io.StringIO()
+    try:
+        with redirect_stdout(stdout), redirect_stderr(stderr):
+            returncode = main([str(a) for a in args])
+    finally:
+        torch.set_num_threads(threads)
+    return SimpleNamespace(
+        returncode=returncode, stdout=stdout.getvalue(), stderr=stderr.getvalue()
+    )
 
 
 @pytest.fixture(scope="module")

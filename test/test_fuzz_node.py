@@ -38,7 +38,6 @@ from remote_ros.testing.node_harness import (
     NodeLink,
     output_problems,
     start_tracker_node,
-    tiny_checkpoint,
 )
 from remote_ros.testing.ros_util import ros_node, stop
 from remote_ros.tracker_node import LOG_INTERVAL_S
@@ -47,8 +46,8 @@ ROUNDS = 2
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt")
+def checkpoint(tiny_checkpoint_file: Path) -> Path:
+    return tiny_checkpoint_file
 
 
 def test_the_plan_holds_every_hostile_kind_with_its_expected_rejection() -> None:

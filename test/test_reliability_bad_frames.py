@@ -40,7 +40,6 @@ from remote_ros.testing.node_harness import (
     NodeLink,
     output_problems,
     start_tracker_node,
-    tiny_checkpoint,
 )
 from remote_ros.testing.ros_util import ros_node, stop
 from remote_ros.tracker_node import LOG_INTERVAL_S
@@ -113,8 +112,8 @@ def test_every_7th_frame_black_keeps_the_trajectory_of_the_clean_sequence(shippe
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt")
+def checkpoint(tiny_checkpoint_file: Path) -> Path:
+    return tiny_checkpoint_file
 
 
 SIBLING_SLOTS, SIBLING_WIDTH, SIBLING_HEIGHT = 28, 160, 96

@@ -40,9 +40,8 @@ from remote_core.models import build_model, get_config
 from remote_core.models.checkpoint import FORMAT, load_checkpoint
 from remote_core.tracker import Tracker
 from remote_core.tum import read_tum
-from remote_ros import bag_player
+from remote_ros import bag_player, tracker_node
 from remote_ros.cli import main as remote_main
-from remote_ros.testing.node_harness import tiny_checkpoint
 from remote_ros.testing.ros_util import JAZZY, finish, start, write_bag
 
 FRAMES = 12
@@ -60,8 +59,8 @@ class _RunsCode:
 
 
 @pytest.fixture(scope="module")
-def good_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt")
+def good_checkpoint(tiny_checkpoint_file: Path) -> Path:
+    return tiny_checkpoint_file
 
 
 def truncated_checkpoint(tmp: Path, good: Path) -> Path:
@@ -90,26 +89,53 @@ def malicious_checkpoint(tmp: Path, good: Path) -> tuple[Path, Path]:
     return path, marker
 
 
-def test_bad_checkpoints_stop_the_node_with_one_line_and_never_run_code(
-    tmp_path: Path, good_checkpoint: Path
-) -> None:
+def bad_checkpoints(tmp_path: Path, good_checkpoint: Path) -> tuple[dict[Path, str], Path]:
+    """{checkpoint: what its one-line error says} for a truncated, a foreign-architecture and
+    a malicious checkpoint, and the marker file the malicious one would create."""
     evil, marker = malicious_checkpoint(tmp_path, good_checkpoint)
     cases = {
         truncated_checkpoint(tmp_path, good_checkpoint): "truncated or not a torch checkpoint",
         foreign_architecture_checkpoint(tmp_path, good_checkpoint): "do not fit architecture",
         evil: "refused: the file asks to call or build",
     }
+    return cases, marker
+
+
+def check_node_refused(path: Path, expected: str, code: int, output: str) -> None:
+    """tracker_node stopped on ``path`` with exit status 1 and one error line naming it."""
+    assert code == 1, output
+    assert "Traceback" not in output
+    errors = [line for line in output.splitlines() if "error" in line.lower()]
+    assert len(errors) == 1, output
+    assert errors[0].startswith(f"tracker_node: error: {path}") and expected in errors[0]
+
+
+@pytest.mark.slow  # node processes; in the default set: test_..._in_process below
+def test_bad_checkpoints_stop_the_node_with_one_line_and_never_run_code(
+    tmp_path: Path, good_checkpoint: Path
+) -> None:
+    cases, marker = bad_checkpoints(tmp_path, good_checkpoint)
     processes = {
         path: start("tracker_node", "--ros-args", "-p", f"checkpoint:={path}") for path in cases
     }  # started together: each pays the start-up (imports) once, in parallel
     for path, expected in cases.items():
-        code, output = finish(processes[path], 120.0)
-        assert code == 1, output
-        assert "Traceback" not in output
-        errors = [line for line in output.splitlines() if "error" in line.lower()]
-        assert len(errors) == 1, output
-        assert errors[0].startswith(f"tracker_node: error: {path}") and expected in errors[0]
+        check_node_refused(path, expected, *finish(processes[path], 120.0))
     assert not marker.exists(), "the malicious checkpoint ran code in the node"
+
+
+def test_bad_checkpoints_stop_the_node_with_one_line_and_never_run_code_in_process(
+    tmp_path: Path, good_checkpoint: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """The node's main in this process for each bad checkpoint; then `remote evaluate`
+    refuses the malicious one the same way, and a plain torch.load shows its payload is live."""
+    cases, marker = bad_checkpoints(tmp_path, good_checkpoint)
+    for path, expected in cases.items():
+        capfd.readouterr()
+        code = tracker_node.main(["tracker_node", "--ros-args", "-p", f"checkpoint:={path}"])
+        captured = capfd.readouterr()
+        check_node_refused(path, expected, code, captured.out + captured.err)
+    assert not marker.exists(), "the malicious checkpoint ran code in the node"
+    (evil,) = [path for path in cases if path.name == "malicious.pt"]
 
     # remote evaluate refuses it the same way.
     bag = camera_bag(tmp_path / "bag")
@@ -122,8 +148,7 @@ def test_bad_checkpoints_stop_the_node_with_one_line_and_never_run_code(
     assert not marker.exists() and not (tmp_path / "out").exists()
 
     # The payload is live: a plain torch.load (weights_only=False) runs it.
-    script = f"import torch; torch.load({str(evil)!r}, weights_only=False)"
-    subprocess.run([sys.executable, "-c", script], check=True, timeout=120)
+    torch.load(evil, weights_only=False)
     assert marker.exists()
 
 

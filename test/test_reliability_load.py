@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from remote_ros.testing.node_harness import NodeLink, start_tracker_node, tiny_checkpoint
+from remote_ros.testing.node_harness import NodeLink, start_tracker_node
 from remote_ros.testing.node_load import LoadResult, run_load
 from remote_ros.testing.ros_util import ros_node, stop
 
@@ -30,8 +30,8 @@ RSS_GROWTH_LIMIT_MIB = 25.0
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt")
+def checkpoint(tiny_checkpoint_file: Path) -> Path:
+    return tiny_checkpoint_file
 
 
 def overload(checkpoint: Path, duration_s: float) -> LoadResult:

@@ -22,7 +22,7 @@ from msg_bridge.types import rclpy_types
 from remote_core.geometry import make_pose, quat_to_rot
 from remote_core.tracker import Tracker
 from remote_ros.testing.frame_publisher import synthetic_frame
-from remote_ros.testing.node_harness import NODE, NodeLink, tiny_checkpoint
+from remote_ros.testing.node_harness import NODE, NodeLink
 
 PERIOD = 50_000_000  # stamps at 20 Hz
 START = 2_000_000_000
@@ -33,8 +33,8 @@ WAIT_S = 60.0  # for a condition; never reached unless the test fails
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt")
+def checkpoint(tiny_checkpoint_file: Path) -> Path:
+    return tiny_checkpoint_file
 
 
 def _frames(count: int) -> list[tuple[np.ndarray, int]]:
