@@ -3,14 +3,17 @@
 bag_player plays a 15 s camera bag to tracker_node (separate processes, real DDS). The player is
 SIGKILLed and started again from the bag's start: the node's time line goes back, it re-anchors
 after the next frame confirms the jump (pose held) and keeps publishing. Then the node is
-SIGKILLed and a new one started while the player plays on: the player finishes the bag normally,
-and the new node starts from its initial pose and says so (log line, diagnostics).
+SIGKILLed and a new one started while the player plays on: the player carries on (a SIGINT at
+the end stops it normally), and the new node starts from its initial pose and says so (log
+line, diagnostics). Every wait is on a condition, with a deadline only a failure reaches; the
+bag is long enough (60 s) that a node slow to start on a loaded machine still finds it playing.
 """
 
 from __future__ import annotations
 
 import re
 import signal
+import time
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +33,8 @@ from remote_ros.testing.node_harness import (
 )
 from remote_ros.testing.ros_util import finish, ros_node, start, stop
 
-FRAMES = 300
+FRAMES = 1200
+WAIT_S = 60.0  # for a condition; never reached unless the test fails
 PERIOD = 50_000_000
 BAG_START = 100 * NS_PER_S
 INITIAL = [0.1, 0.2, 0.3, 0.0, 0.0, 0.0, 1.0]
@@ -80,12 +84,22 @@ def test_player_and_tracker_killed_and_restarted_mid_bag(tmp_path: Path) -> None
             def stamps() -> list[int]:
                 return [stamp_to_ns(m.header.stamp) for m in link.poses.messages]
 
+            def accounted() -> bool:
+                values = link.values()
+                parts = ("bad", "dropped", "processed", "errors")
+                return bool(values) and int(values["received"]) == sum(
+                    int(values[k]) for k in parts
+                )
+
             first_player = player(bag)
             processes.append(first_player)
             # 3 s of the bag (30 poses at stride 2), so the restart is a jump back of > 1 s.
-            assert link.wait_for(lambda: len(stamps()) >= 30, 60.0), finish(first_player)[1]
+            assert link.wait_for(lambda: len(stamps()) >= 30, WAIT_S), finish(first_player)[1]
             first_player.kill()
             finish(first_player)
+            # Every frame the node received is accounted for (no backlog left), then the
+            # poses in flight are in.
+            assert link.wait_for(accounted, WAIT_S), str(link.values())
             assert link.wait_quiet(), "poses kept coming after the player was killed"
             before_restart, poses_before_restart = stamps()[-1], len(stamps())
             moved = pose_to_matrix(link.poses.messages[-1])
@@ -95,8 +109,8 @@ def test_player_and_tracker_killed_and_restarted_mid_bag(tmp_path: Path) -> None
             second_player = player(bag)
             processes.append(second_player)
             replayed = lambda: stamps()[poses_before_restart:]  # noqa: E731
-            assert link.wait_for(lambda: sum(s < before_restart for s in replayed()) >= 5, 30.0)
-            assert link.wait_for(lambda: link.count("reanchored_time_jump") == 1, 5.0), str(
+            assert link.wait_for(lambda: sum(s < before_restart for s in replayed()) >= 5, WAIT_S)
+            assert link.wait_for(lambda: link.count("reanchored_time_jump") == 1, WAIT_S), str(
                 link.values()
             )
             resumed = link.poses.messages[poses_before_restart]
@@ -112,12 +126,13 @@ def test_player_and_tracker_killed_and_restarted_mid_bag(tmp_path: Path) -> None
             poses_of_first_node = len(link.poses.messages)
             paths_of_first_node = len(link.paths.messages)
             link.diagnostics.messages.clear()
+            second_started = time.monotonic()
             second_node = start_tracker_node(checkpoint, *NODE_PARAMS)
             processes.append(second_node)
             assert link.wait_for(
-                lambda: len(link.poses.messages) >= poses_of_first_node + 5, 60.0
+                lambda: len(link.poses.messages) >= poses_of_first_node + 5, 2 * WAIT_S
             ), stop(second_node)[1]
-            assert link.wait_for(lambda: link.values().get("trajectory_start_ns"), 5.0)
+            assert link.wait_for(lambda: link.values().get("trajectory_start_ns"), WAIT_S)
             restart_stamp = int(link.values()["trajectory_start_ns"])
             # The new node's first poses can go out before this test's subscription has
             # discovered its publisher (the player never stops); its path, published with each
@@ -133,17 +148,20 @@ def test_player_and_tracker_killed_and_restarted_mid_bag(tmp_path: Path) -> None
                         return path.poses[0]
                 return None
 
-            assert link.wait_for(lambda: first_path_pose() is not None, 10.0)
+            assert link.wait_for(lambda: first_path_pose() is not None, WAIT_S)
             start_pose = first_path_pose()
             assert start_pose is not None
             np.testing.assert_allclose(pose_to_matrix(start_pose), initial, atol=1e-9)
             values = link.values()
-            assert float(values["uptime_s"]) < 60.0 and values["resets"] == "0"
+            # A new process: up no longer than since this test started it.
+            assert float(values["uptime_s"]) <= time.monotonic() - second_started
+            assert values["resets"] == "0"
             assert values["initial_pose"].startswith("[0.1000 0.2000 0.3000 m")
 
-            code, player_log = finish(second_player, 60.0)
+            assert second_player.poll() is None, "the bag ended before the new node was checked"
+            code, player_log = stop(second_player, signal.SIGINT)
             assert code == 0, player_log
-            assert "Traceback" not in player_log
+            assert "sent" in player_log and "Traceback" not in player_log
             checked, problems = output_problems(link)
             assert problems == [] and checked > 0
             code, log = stop(second_node, signal.SIGINT)
