@@ -24,10 +24,12 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 from pathlib import Path
 
 import numpy as np
 import pytest
+import rclpy
 import torch
 from data_fixtures import random_frames, random_poses, write_simcol
 from rosbags.rosbag2 import StoragePlugin, Writer
@@ -123,6 +125,18 @@ def test_bad_checkpoints_stop_the_node_with_one_line_and_never_run_code(
     assert not marker.exists(), "the malicious checkpoint ran code in the node"
 
 
+def node_main_with_deadline(argv: list[str], deadline_s: float = 60.0) -> int:
+    """tracker_node's main in this process. A node that starts (what a refused checkpoint must
+    prevent) would spin until a signal: its context is shut down after ``deadline_s``, so that
+    main returns 0 and the test fails instead of hanging."""
+    timer = threading.Timer(deadline_s, rclpy.try_shutdown)
+    timer.start()
+    try:
+        return tracker_node.main(argv)
+    finally:
+        timer.cancel()
+
+
 def test_bad_checkpoints_stop_the_node_with_one_line_and_never_run_code_in_process(
     tmp_path: Path, good_checkpoint: Path, capfd: pytest.CaptureFixture[str]
 ) -> None:
@@ -131,7 +145,7 @@ def test_bad_checkpoints_stop_the_node_with_one_line_and_never_run_code_in_proce
     cases, marker = bad_checkpoints(tmp_path, good_checkpoint)
     for path, expected in cases.items():
         capfd.readouterr()
-        code = tracker_node.main(["tracker_node", "--ros-args", "-p", f"checkpoint:={path}"])
+        code = node_main_with_deadline(["tracker_node", "--ros-args", "-p", f"checkpoint:={path}"])
         captured = capfd.readouterr()
         check_node_refused(path, expected, code, captured.out + captured.err)
     assert not marker.exists(), "the malicious checkpoint ran code in the node"
