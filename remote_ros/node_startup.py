@@ -87,4 +87,13 @@ class DelayedHeads:
         return self.net.pair_head(prev, cur, prev_cache, cur_cache)
 
     def __getattr__(self, name: str) -> Any:
-        return getattr(self.net, name)
+        """``net``'s attribute; its ``pair_head_detailed`` (where it has one) delayed too."""
+        attribute = getattr(self.net, name)
+        if name != "pair_head_detailed":
+            return attribute
+
+        def delayed(*args: Any) -> Any:
+            time.sleep(self.delay_s)
+            return attribute(*args)
+
+        return delayed

@@ -18,7 +18,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
 
-from remote_ros.testing.node_harness import DEPTH, TOPIC, NodeLink
+from remote_ros.testing.node_harness import TOPIC, NodeLink, tracker_node_args
 from remote_ros.tracker_node import TrackerNode
 
 
@@ -26,20 +26,16 @@ from remote_ros.tracker_node import TrackerNode
 def tracker_node_in_process(
     checkpoint: Path, *params: str, pair_workers: int = 2, image_topic: str = TOPIC
 ) -> Iterator[tuple[TrackerNode, NodeLink]]:
-    """An active tracker_node on ``image:=image_topic`` (one torch thread, reliable images,
-    deep history, ``pair_workers``) with extra ``name:=value`` ``params``, and a link to it
-    (whose Image publisher is on TOPIC: one process cannot publish another type on a topic,
-    so a test of CompressedImage gives the node another ``image_topic``)."""
-    args = ["tracker_node", "--ros-args", "-r", f"image:={image_topic}"]
-    for param in (
-        f"checkpoint:={checkpoint}",
-        "torch_threads:=1",
-        "qos:=reliable",
-        f"qos_depth:={DEPTH // 2}",
-        f"pair_workers:={pair_workers}",
-        *params,
-    ):
-        args += ["-p", param]
+    """An active tracker_node on ``image:=image_topic`` (the harness's parameters: torch on one
+    thread, reliable images, deep history; and ``pair_workers``) with extra ``name:=value``
+    ``params``, and a link to it (whose Image publisher is on TOPIC: one process cannot
+    publish another type on a topic, so a test of CompressedImage gives the node another
+    ``image_topic``)."""
+    args = [
+        "tracker_node",
+        *tracker_node_args(checkpoint, f"pair_workers:={pair_workers}", *params),
+    ]
+    args[args.index(f"image:={TOPIC}")] = f"image:={image_topic}"
     context = rclpy.Context()
     rclpy.init(context=context, args=args)
     executor = SingleThreadedExecutor(context=context)

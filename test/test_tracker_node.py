@@ -152,6 +152,7 @@ def test_poses_path_odom_reset_and_initial_pose(
         "path_max_size:=3",
         "qos:=reliable",
         "world_frame:=world",
+        "fusion:=false",  # the parameters' random-walk covariance (the fused one: test_fusion*)
         "position_variance_per_pair:=0.001",
         "diagnostics_period:=0.5",
         f"initial_pose:=[{x}, {y}, {z}, {qx}, {qy}, {qz}, {qw}]",
@@ -159,7 +160,9 @@ def test_poses_path_odom_reset_and_initial_pose(
     )
     node_process.append(proc)
     frames = sliding_frames(range(9))
-    expected = offline_poses(checkpoint, frames, frame_stride=2, initial_pose=start_pose)
+    expected = offline_poses(
+        checkpoint, frames, frame_stride=2, initial_pose=start_pose, fusion=False
+    )
     assert len(expected) == 5
 
     with ros_node("node_test") as (node, executor):

@@ -206,6 +206,7 @@ ARM_PARAMS = (
     "world_axes:=rep103",
     "base_frame:=tool0_remote",
     f"camera_to_base:={CAMERA_TO_BASE}",
+    "fusion:=false",  # the parameters' random-walk covariance (the fused one: test_fusion*)
     f"position_variance_per_pair:={PER_PAIR}",
     "diagnostics_period:=0.3",
 )
@@ -295,7 +296,9 @@ def check_arm_stack(
     R_rep103_optical = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
     start_tool[:3, :3] = R_rep103_optical @ X[:3, :3].T
     start_camera = start_tool @ X
-    tracker = load_tracker(checkpoint, frame_stride=2, initial_pose=start_camera).tracker
+    tracker = load_tracker(
+        checkpoint, frame_stride=2, initial_pose=start_camera, fusion=False
+    ).tracker
     rgbs = [(synthetic_frame(i, FRAME_H, FRAME_W), START + i * PERIOD) for i in range(5)]
     expected = [a for a in tracker.run(rgbs) if a.is_estimate]
     assert [stamp_to_ns(m.header.stamp) for m in poses.messages] == [a.stamp_ns for a in expected]

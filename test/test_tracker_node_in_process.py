@@ -63,9 +63,10 @@ def test_poses_path_odom_counters_reset_and_initial_pose(checkpoint: Path) -> No
     start_pose = make_pose(quat_to_rot(quat), [0.5, -0.25, 1.0])
     (x, y, z), (qw, qx, qy, qz) = start_pose[:3, 3], np.asarray(quat) / np.linalg.norm(quat)
     frames = _frames(9)
-    expected = _offline(checkpoint, frames, frame_stride=2, initial_pose=start_pose)
+    expected = _offline(checkpoint, frames, frame_stride=2, initial_pose=start_pose, fusion=False)
     assert len(expected) == 5
-    params = ("frame_stride:=2", "path_max_size:=3", "world_frame:=world",
+    # fusion off: the parameters' random-walk covariance (the fused one: test_fusion_outputs.py)
+    params = ("fusion:=false", "frame_stride:=2", "path_max_size:=3", "world_frame:=world",
               "position_variance_per_pair:=0.001", "diagnostics_period:=0.2",
               f"initial_pose:=[{x}, {y}, {z}, {qx}, {qy}, {qz}, {qw}]")  # fmt: skip
     with tracker_node_in_process(checkpoint, *params) as (_node, link):

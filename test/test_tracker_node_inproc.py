@@ -69,10 +69,21 @@ class HookedNet:
         self.before_head(index, cur)
         return self.net.pair_head(prev, cur, prev_cache, cur_cache)
 
+    def pair_head_detailed(self, prev, cur, prev_cache, cur_cache):
+        """The head with uncertainty and flow (what fusion's image check reads), hooked too."""
+        with self._lock:
+            index, self._count = self._count, self._count + 1
+        self.before_head(index, cur)
+        return self.net.pair_head_detailed(prev, cur, prev_cache, cur_cache)
+
     def predict_pair(self, prev, cur, prev_cache=None):
         prev_cache = self.encode_frame(prev) if prev_cache is None else prev_cache
         cur_cache = self.encode_frame(cur)
         return self.pair_head(prev, cur, prev_cache, cur_cache), cur_cache
+
+    def predict_detailed(self, prev, cur, prev_cache=None):
+        prev_cache = self.encode_frame(prev) if prev_cache is None else prev_cache
+        return self.pair_head_detailed(prev, cur, prev_cache, self.encode_frame(cur))
 
 
 class HookedNode(TrackerNode):
