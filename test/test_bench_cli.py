@@ -140,7 +140,7 @@ def test_the_workers_figure_times_every_timed_pair_and_only_counts_those(
     the first one's start to the last one's end, and the report counts the pairs timed."""
     tracker = Tracker(model, frame_stride=2, frame_period_ns=bench.FRAME_PERIOD_NS)
     net_class = type(tracker.model)
-    pair_head = net_class.pair_head
+    pair_head = net_class.pair_head_detailed  # what the pair workers run (pose, flow, scale)
     calls: list[tuple[int, float, float]] = []  # (thread, start, end) in perf_counter seconds
     lock = threading.Lock()
 
@@ -152,7 +152,7 @@ def test_the_workers_figure_times_every_timed_pair_and_only_counts_those(
             calls.append((threading.get_ident(), began, time.perf_counter()))
         return result
 
-    monkeypatch.setattr(net_class, "pair_head", slow_pair_head)
+    monkeypatch.setattr(net_class, "pair_head_detailed", slow_pair_head)
     result = bench._workers_rate(tracker, frames(3), workers=2, pairs=6, warmup=1)
     assert (result["workers"], result["pairs"]) == (2, 6)
     assert len(calls) == (1 + 2) + 6  # warm-up stream (warmup + workers pairs), then the timed

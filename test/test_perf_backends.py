@@ -398,7 +398,10 @@ def test_a_tracker_on_onnxruntime_tracks_like_the_torch_one(
     model, reuse_export, small_gate
 ) -> None:
     frames = bench_frames(count=4, frame_stride=1, size_wh=(96, 96))
+    # fusion off: the engines' arithmetic is compared (ONNX Runtime gives no flow for the image
+    # check, so the fused chains differ by design: docs/results.md, "Priors and fusion")
     common = {"frame_period_ns": 1, "frame_stride": 1, "precision": "fp32", "threads": 1}
+    common["fusion"] = False
     trackers = [
         TrackerOptions(backend=name, **common).build(model) for name in ("torch", "onnxruntime")
     ]

@@ -334,10 +334,18 @@ class PoseNet(nn.Module):
         flow: Tensor | None,
     ) -> PairOutput:
         fused, used_flow = self._fuse(prev, cur, prev_cache, cur_cache, flow)
-        pooled = self.pose_decoder.pooled(fused)
-        pose = self.pose_output(self.pose_decoder.head_of(pooled))
+        pooled = self._decoder_step("pooled", fused)
+        pose = self.pose_output(self._decoder_step("head_of", pooled))
         log_scale = None if self.uncertainty_head is None else self.uncertainty_head(pooled)
         return PairOutput(pose, log_scale, used_flow, cur_cache)
+
+    def _decoder_step(self, name: str, x: Tensor) -> Tensor:
+        """The pose decoder's ``pooled`` or ``head_of``, also when inference wrapped the decoder
+        (a bf16 island, `remote_core.perf.inference`, offers ``run_method`` for that)."""
+        run_method = getattr(self.pose_decoder, "run_method", None)
+        if run_method is not None:
+            return run_method(name, x)
+        return getattr(self.pose_decoder, name)(x)
 
     def _fuse(
         self,

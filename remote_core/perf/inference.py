@@ -147,7 +147,12 @@ class Bf16Island(nn.Module):
             self.block.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
 
     def forward(self, x: Tensor) -> Any:
-        out = self.block(_cast(x, torch.bfloat16, self.memory_format))
+        return self.run_method("forward", x)
+
+    def run_method(self, name: str, x: Tensor) -> Any:
+        """``block.<name>(x)`` in bfloat16, float32 in and out: how a caller reaches a wrapped
+        block's other entry points (the pose decoder's ``pooled`` and ``head_of``)."""
+        out = getattr(self.block, name)(_cast(x, torch.bfloat16, self.memory_format))
         return _cast(out, torch.float32, torch.contiguous_format)
 
 
