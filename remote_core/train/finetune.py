@@ -109,20 +109,27 @@ def calibrate_camera_to_tool(
     """Hand-eye X = T_tool_cam from ``seq``'s labels and the relative motions ``tracker``
     predicts on its frames over keyframe ``spans`` (``remote_core.calibrate.calibrate_sequence``,
     what `remote calibrate` runs). When the solver's default limit refuses, it tries again at
-    ``RELAXED_ROTATION_STD_DEG`` (the result's ``rotation_std_deg`` says how well X is known);
-    raises ``remote_core.handeye.HandEyeError`` with the reason when even that fails."""
+    ``RELAXED_ROTATION_STD_DEG``, then with no limit: a rough X (the result's
+    ``rotation_std_deg`` says how well it is known) leaves the fine-tune a small misalignment to
+    learn, where the identity would leave the whole camera-to-marker rotation (about 140 deg on
+    the authors' rig; on the domain-shifted simulator case a rough X fine-tuned to 0.10x the
+    no-motion ATE, the identity to 0.53x: docs/training.md). Raises
+    ``remote_core.handeye.HandEyeError`` with the reason when even that fails (too few pairs,
+    no finite motion)."""
     from remote_core.calibrate import calibrate_sequence
 
-    try:
-        return calibrate_sequence(seq, tracker, spans=tuple(spans), source=source)
-    except HandEyeError:
-        return calibrate_sequence(
-            seq,
-            tracker,
-            spans=tuple(spans),
-            source=source,
-            max_rotation_std_deg=RELAXED_ROTATION_STD_DEG,
-        )
+    for limit in (None, RELAXED_ROTATION_STD_DEG):
+        try:
+            if limit is None:
+                return calibrate_sequence(seq, tracker, spans=tuple(spans), source=source)
+            return calibrate_sequence(
+                seq, tracker, spans=tuple(spans), source=source, max_rotation_std_deg=limit
+            )
+        except HandEyeError:
+            continue
+    return calibrate_sequence(
+        seq, tracker, spans=tuple(spans), source=source, max_rotation_std_deg=math.inf
+    )
 
 
 def freeze_for_finetune(model: nn.Module) -> list[nn.Module]:

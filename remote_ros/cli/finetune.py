@@ -8,8 +8,10 @@ Three steps inside one wall-clock budget (``--time-limit`` minutes, default 10):
 1. calibrate: X = T_tool_cam by hand-eye (AX = XB, ``remote_core.handeye``) from the labels
    (the recording's poses, T_world_tool) and the base checkpoint's own relative motions on
    the recording (``--calibration FILE`` from `remote calibrate` skips this). When the motion
-   cannot determine X (a hand-held scope that barely turns), it says why and goes on with X =
-   identity: the network then learns the labels' frame directly, as the REMOTE authors train.
+   determines X only roughly (a hand-held scope that barely turns), it takes the rough X and
+   says how well it is known; when the solver cannot solve at all, it says why and goes on
+   with X = identity: the network then learns the labels' frame directly, as the REMOTE
+   authors train.
 2. fine-tune the base checkpoint (default the shipped one) on camera poses T_world_tool @ X of
    the recording's first 80 %, validating on the last 20 % (``--val-fraction``) every epoch by
    tracking it, and keeping the epoch with the lowest validation ATE (the base's own weights
