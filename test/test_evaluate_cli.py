@@ -202,7 +202,7 @@ def test_evaluate_scores_in_the_tool_frame_of_a_calibration_or_checkpoint(
     def evaluate(name: str, ckpt, *flags: str) -> tuple[dict, np.ndarray, np.ndarray]:
         out = tmp_path / name
         args = ["evaluate", str(bag), "--checkpoint", str(ckpt), "--out", str(out), "--no-bag"]
-        assert main([*args, "--threads", "1", "--workers", "1", *flags]) == 0
+        assert main([*args, "--threads", "1", "--workers", "1", "--backend", "torch", *flags]) == 0
         _, est = read_tum(out / "estimate.tum")
         _, gt = read_tum(out / "ground_truth.tum")
         return json.loads((out / "metrics.json").read_text()), est, gt
