@@ -149,7 +149,7 @@ class MotionPrior:
 
 
 def fit_motion_prior(
-    relative_poses: Iterable[ArrayLike] | ArrayLike,
+    relative_poses: Iterable[ArrayLike],
     stride: int,
     source: str = "",
     jitter_std: ArrayLike | None = None,

@@ -147,7 +147,7 @@ class _ScheduleNet:
 
     def predict_detailed(self, prev: Tensor, cur: Tensor, prev_cache: Any = None) -> PairOutput:
         self.asked.append((prev, cur))
-        return PairOutput(_NO_MOTION, None, None, None)
+        return PairOutput(_NO_MOTION, None, None, None)  # type: ignore[arg-type]  # no encodings
 
 
 class _WorkerResults:

@@ -524,6 +524,7 @@ class Tracker:
         variance = None if log_scale is None else network_variance(log_scale)
         fused = self.motion_filter.update(pose_to_motion(network), variance, span, ratio)
         self.checks.add(ratio, consistency, fused)
+        pair_variance: NDArray[np.float64] | None
         if self.fusion:
             relative, pair_variance = motion_to_pose(fused.motion), fused.variance
         else:

@@ -24,6 +24,7 @@ Each part is built by name through its slot's registry (registry.py): ``FLOW_EST
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import torch
 from torch import Tensor, nn
@@ -111,7 +112,7 @@ class PoseNet(nn.Module):
         self.pose_output = PoseOutput(config.translation_scale, config.rotation_scale)
         self.uncertainty_head = (
             UncertaintyHead(
-                self.pose_decoder.pooled_channels,
+                cast(int, self.pose_decoder.pooled_channels),
                 config.translation_scale,
                 config.rotation_scale,
             )

@@ -119,7 +119,7 @@ def best_of_rounds(
     best: dict[str, float | None] = {}
     spread: dict[str, list[float]] = {}
     for precision in PRECISIONS:
-        values = [float(r[precision]) for r in measured if r.get(precision) is not None]
+        values = [float(v) for r in measured if (v := r.get(precision)) is not None]
         if any(not (math.isfinite(v) and v > 0) for v in values):
             raise ValueError(f"best_of_rounds: {precision} rates must be > 0, got {values}")
         best[precision] = round(max(values), 1) if values else None

@@ -131,6 +131,8 @@ def tf_labels_from_args(args: argparse.Namespace) -> TfLabels | None:
     if tolerance is not None and not tolerance >= 0:
         raise UserError(f"--tf-tolerance-ms must be >= 0, got {tolerance}")
     T_tool_cam = camera_to_tool_from_args(args)
+    if T_tool_cam is None:
+        raise UserError("--tf-world and --tf-tool need --camera-to-tool (X = T_tool_cam)")
     try:
         return TfLabels(
             args.tf_world,

@@ -316,7 +316,9 @@ def _label_frame(
         source = f"calibration:{args.calibration}"
         return LabelFrame(calibration.camera_to_tool, source, calibration.translation_scale, source)
     if args.camera_to_tool is not None:
-        return LabelFrame(camera_to_tool_from_args(args), "--camera-to-tool")
+        given = camera_to_tool_from_args(args)
+        assert given is not None  # --camera-to-tool was given
+        return LabelFrame(given, "--camera-to-tool")
     stored = (metadata or {}).get("camera_to_tool")
     if stored is not None:
         where = f"{checkpoint}: metadata"

@@ -32,10 +32,13 @@ import argparse
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 from remote_ros.cli import UserError
 from remote_ros.cli._sources import open_sources
+
+if TYPE_CHECKING:
+    from remote_core.models.remote import PoseNet
 
 DEFAULT_TIME_LIMIT_MIN = 10.0
 RAW_NETWORK = {"fusion": False}
@@ -217,7 +220,8 @@ def run(args: argparse.Namespace) -> int:
 
     def validate(net: torch.nn.Module) -> dict[str, Any]:
         net.eval()
-        tracker = TrackerOptions.resolve(tracking, RAW_NETWORK, model=net).build(net)
+        pose_net = cast("PoseNet", net)
+        tracker = TrackerOptions.resolve(tracking, RAW_NETWORK, model=pose_net).build(pose_net)
         trajectory = track_sequence(tracker, val_part)
         return prior_comparison(trajectory, prior)
 
