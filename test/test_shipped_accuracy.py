@@ -28,9 +28,11 @@ HELD_OUT = (
 
 
 def _ratios(spec: str) -> dict[str, float]:
-    """The shipped checkpoint's mean ATE, RTE and ROT on ``spec`` over those of no motion."""
+    """The shipped checkpoint's mean ATE, RTE and ROT on ``spec`` over those of no motion: the
+    network's own chain (fusion off), what the bounds were measured on and docs/results.md's
+    held-out tables give; the fused chain's floor is test_fusion_sim.py's."""
     seq = simulate_sequence(spec)
-    loaded = load_tracker(default_checkpoint(), initial_pose=seq.poses[0])
+    loaded = load_tracker(default_checkpoint(), initial_pose=seq.poses[0], fusion=False)
     trajectory = track_sequence(loaded.tracker, seq)
     assert np.all(np.isfinite(trajectory.estimate))
     model = trajectory.metrics("paper")
