@@ -53,7 +53,7 @@ from torch import Tensor
 
 from remote_core.frames import FrameError
 from remote_core.geometry import pose_to_vec
-from remote_core.models.remote import PairOutput
+from remote_core.models.remote import PairOutput, head_output, pair_output
 from remote_core.tracker import TrackedPose, Tracker
 
 if TYPE_CHECKING:
@@ -191,11 +191,7 @@ class _WorkerResults:
                 prev_cache = self.net.encode_frame(pair.prev)
             else:
                 prev_cache = self._wait(handed, pair, "the anchor's encoding for")
-            detailed = getattr(self.net, "pair_head_detailed", None)
-            if detailed is not None:
-                return detailed(pair.prev, pair.cur, prev_cache, cur_cache)
-            pose = self.net.pair_head(pair.prev, pair.cur, prev_cache, cur_cache)
-            return PairOutput(pose, None, None, cur_cache)
+            return head_output(self.net, pair.prev, pair.cur, prev_cache, cur_cache)
 
     def _wait(self, future: Future[Any], pair: _Pair, what: str) -> Any:
         """``future.result()`` within ``wait_s``, else `PairTimeout` naming ``pair``."""
@@ -219,11 +215,7 @@ class _WorkerResults:
                 return self._wait(pair.result, pair, "the result of")
         self.diverged = True
         self.drop()
-        detailed = getattr(self.net, "predict_detailed", None)
-        if detailed is not None:
-            return detailed(prev, cur, prev_cache)
-        pose, cache = self.net.predict_pair(prev, cur, prev_cache)
-        return PairOutput(pose, None, None, cache)
+        return pair_output(self.net, prev, cur, prev_cache)
 
     def predict_pair(self, prev: Tensor, cur: Tensor, prev_cache: Any = None) -> tuple[Tensor, Any]:
         """`predict_detailed`'s pose and encoding."""

@@ -24,7 +24,7 @@ Each part is built by name through its slot's registry (registry.py): ``FLOW_EST
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import cast
+from typing import Any, cast
 
 import torch
 from torch import Tensor, nn
@@ -63,6 +63,25 @@ class PairOutput:
     """Flow prev -> cur [B, 2, H, W], pixels at the input size (None without modality O)."""
     cache: FrameCache
     """``cur``'s features, for the next pair."""
+
+
+def head_output(net: Any, prev: Tensor, cur: Tensor, prev_cache: Any, cur_cache: Any) -> PairOutput:
+    """``net``'s pair head as a `PairOutput`: its ``pair_head_detailed`` where it has one (a
+    PoseNet), else its plain ``pair_head`` with no uncertainty and no flow (an ONNX net)."""
+    detailed = getattr(net, "pair_head_detailed", None)
+    if detailed is not None:
+        return detailed(prev, cur, prev_cache, cur_cache)
+    return PairOutput(net.pair_head(prev, cur, prev_cache, cur_cache), None, None, cur_cache)
+
+
+def pair_output(net: Any, prev: Tensor, cur: Tensor, prev_cache: Any = None) -> PairOutput:
+    """``net``'s whole pair as a `PairOutput`: ``predict_detailed`` where it has one, else
+    ``predict_pair`` with no uncertainty and no flow."""
+    detailed = getattr(net, "predict_detailed", None)
+    if detailed is not None:
+        return detailed(prev, cur, prev_cache)
+    pose, cache = net.predict_pair(prev, cur, prev_cache)
+    return PairOutput(pose, None, None, cache)
 
 
 class PoseNet(nn.Module):
