@@ -296,10 +296,12 @@ def test_two_pairs_overlap_over_dds(checkpoint: Path, node_process: list) -> Non
             publish(executor, image_pub, burst, interval_s=0.15)
             count = len([s for s, _ in expected if s <= burst[-1][1]])
             assert spin_until(executor, lambda n=count: len(poses.messages) >= n, 30.0), values()
+        # The last /diagnostics may predate the last frame: wait for one that counts it.
+        assert spin_until(executor, lambda: values().get("received") == "13", 10.0), values()
     assert int(values()["pairs_in_flight_max"]) >= 2, values()
     # Frames between keyframes may drop while the worker is busy; the poses below show that no
     # keyframe did.
-    assert (values()["received"], values()["errors"]) == ("13", "0"), values()
+    assert values()["errors"] == "0", values()
     got = [(stamp_to_ns(m.header.stamp), pose_to_matrix(m)) for m in poses.messages]
     assert [s for s, _ in got] == [s for s, _ in expected]
     for (_, pose), (_, want) in zip(got, expected, strict=True):
