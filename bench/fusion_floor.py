@@ -9,7 +9,10 @@ Cases (held-out seeds, none in the shipped file's training or validation data):
   network input), so the network has little signal;
 * ``noise``: the good case's frames replaced by uniform noise: an uninformative network;
 * ``unseen``: plain (not randomised) nasal rendering, a texture and lighting family the shipped
-  file never saw (it saw randomised nasal and plain colon).
+  file never saw (it saw randomised nasal and plain colon);
+* ``shifted``: the hardest: bench/finetune_domain_shift.py's texture and lighting family (paler
+  tissue, dense vessels, dim warm light, strong highlights, JPEG), outside the randomisation
+  ranges of the training data, at the calibrated hand-held motion (NOTES §6).
 
 For each, `remote evaluate`'s tracker runs with fusion on and off; prints the means of ATE, RTE
 (mm) and ROT (deg) for fused, raw and each prior (`remote_core.evaluate.prior_report`), the
@@ -28,11 +31,11 @@ import numpy as np
 import torch
 
 from remote_core.evaluate import prior_report, track_sequence
-from remote_core.sim import SimConfig, randomised_config, simulate
+from remote_core.sim import SimConfig, randomised_config, scenes, simulate
 from remote_core.tracker_options import load_tracker
 from remote_core.train.sources import InMemorySequence
 
-CASES = ("good", "tiny", "noise", "unseen")
+CASES = ("good", "tiny", "noise", "unseen", "shifted")
 
 
 def case_sequence(case: str, frames: int, seed: int = 7950) -> InMemorySequence:
@@ -44,6 +47,8 @@ def case_sequence(case: str, frames: int, seed: int = 7950) -> InMemorySequence:
         config = dataclasses.replace(config, motion_scale=0.15)
     elif case == "unseen":
         config = SimConfig(scene="nasal", size=(160, 160), seed=seed + 2, frames=frames)
+    elif case == "shifted":
+        return shifted_sequence(frames, seed + 3)
     else:
         raise ValueError(f"case: expected one of {CASES}, got {case!r}")
     rendered = list(simulate(config))
@@ -58,6 +63,19 @@ def case_sequence(case: str, frames: int, seed: int = 7950) -> InMemorySequence:
         poses=np.stack([f.pose for f in rendered]),
         K=config.intrinsics(),
     )
+
+
+def shifted_sequence(frames: int, seed: int) -> InMemorySequence:
+    """The ``shifted`` case: finetune_domain_shift's family, rendered with its scene profile
+    swapped in for this call only."""
+    from finetune_domain_shift import SHIFTED_NASAL, render
+
+    original = scenes.PROFILES["nasal"]
+    scenes.PROFILES["nasal"] = SHIFTED_NASAL
+    try:
+        return render(seed, frames, 160)
+    finally:
+        scenes.PROFILES["nasal"] = original
 
 
 def floor_case(checkpoint: str, seq: InMemorySequence) -> dict[str, Any]:

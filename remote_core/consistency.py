@@ -6,7 +6,8 @@ Two checks, each a figure per pair and summarised over a run (``remote evaluate`
 * **Self-consistency** (`composition_disagreement`): the pairs (i, i+k) and (i+k, i+2k),
   composed, must give the pair (i, i+2k). The disagreement, relative to the predicted
   translation, measures the network's noise; a consistent bias passes it (NOTES §6).
-* **The prediction against the image** (`flow_explanation_ratio`): a relative motion (R, t)
+* **The prediction against the image** (`flow_explanation_ratio` on a dense flow,
+  `track_explanation_ratio` on sparse tracks, which the tracker uses): a relative motion (R, t)
   predicts where each pixel may move. Derotate the measured flow with R and the intrinsics; the
   rest is parallax along the epipolar line through the focus of expansion (the epipole of t),
   whatever the depth. The residual perpendicular to that line is what the predicted rotation and
@@ -85,12 +86,29 @@ def flow_explanation_ratio(
     if mask.sum() < 16:
         return math.nan
     rows, cols = np.nonzero(mask)
-    p_a = np.stack([cols, rows, np.ones_like(cols)], axis=1).astype(np.float64)
-    measured = F[rows, cols]
+    start = np.stack([cols, rows], axis=1).astype(np.float64)
+    return track_explanation_ratio(start, F[rows, cols], T, K)
+
+
+def track_explanation_ratio(
+    start: ArrayLike, displacement: ArrayLike, relative: ArrayLike, K: ArrayLike
+) -> float:
+    """`flow_explanation_ratio` on sparse tracks: points ``start`` [N, 2] (x, y pixels of
+    image a) that moved by ``displacement`` [N, 2] (pixels; e.g.
+    `remote_core.image_motion.track_points`). NaN with fewer than 16 points or when nothing
+    moved (median displacement under 1e-3 px)."""
+    points = np.asarray(start, dtype=np.float64).reshape(-1, 2)
+    measured = np.asarray(displacement, dtype=np.float64).reshape(-1, 2)
+    if len(points) != len(measured):
+        raise ValueError(f"start and displacement: {len(points)} and {len(measured)} points")
+    if len(points) < 16:
+        return math.nan
     magnitude = float(np.median(np.linalg.norm(measured, axis=1)))
     if magnitude < _MIN_FLOW_PX:
         return math.nan
-    residual = epipolar_residual(p_a, measured, T, K)
+    p_a = np.concatenate([points, np.ones((len(points), 1))], axis=1)
+    T = np.asarray(relative, dtype=np.float64)
+    residual = epipolar_residual(p_a, measured, T, np.asarray(K, dtype=np.float64))
     return float(np.median(np.abs(residual))) / magnitude
 
 
@@ -154,14 +172,22 @@ class CheckHistory:
         self._rotation: deque[float] = deque(maxlen=self.size)
         self._weights: deque[float] = deque(maxlen=self.size)
         self._inflation: deque[float] = deque(maxlen=self.size)
+        self._motion: deque[float] = deque(maxlen=self.size)
 
     def add(
-        self, ratio: float, consistency: tuple[float, float] | None, fused: Any | None = None
+        self,
+        ratio: float,
+        consistency: tuple[float, float] | None,
+        fused: Any | None = None,
+        motion_px: float = math.nan,
     ) -> None:
-        """One pair's image-check ratio (NaN: not run), consistency figures (None: not run)
-        and `remote_core.fusion.FusedMotion` (None: no filter)."""
+        """One pair's image-check ratio (NaN: not run), consistency figures (None: not run),
+        `remote_core.fusion.FusedMotion` (None: no filter) and measured image motion (median
+        pixels at the network input; NaN: not measured)."""
         if math.isfinite(ratio):
             self._ratios.append(float(ratio))
+        if math.isfinite(motion_px):
+            self._motion.append(float(motion_px))
         if consistency is not None:
             translation, rotation = consistency
             if math.isfinite(translation):
@@ -175,8 +201,9 @@ class CheckHistory:
         """``image_ratio_median`` (below 1: the predictions explain the measured flow),
         ``consistency_translation_median`` (relative to the predicted translation),
         ``consistency_rotation_median_deg``, ``fusion_network_weight_mean`` (0: the prior,
-        1: the network), ``fusion_inflation_median``, and the pair counts; NaN where no pair
-        gave the figure."""
+        1: the network), ``fusion_inflation_median``, ``image_motion_px_median`` (the
+        measured motion per pair, pixels at the network input), and the pair counts; NaN where
+        no pair gave the figure."""
 
         def median(values: deque[float]) -> float:
             return float(np.median(values)) if values else math.nan
@@ -184,6 +211,7 @@ class CheckHistory:
         return {
             "image_ratio_median": median(self._ratios),
             "image_ratio_pairs": len(self._ratios),
+            "image_motion_px_median": median(self._motion),
             "consistency_translation_median": median(self._translation),
             "consistency_rotation_median_deg": median(self._rotation),
             "consistency_pairs": len(self._rotation),

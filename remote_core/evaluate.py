@@ -66,7 +66,8 @@ class Trajectory:
     pairs: ``constant_velocity`` (when the tracker has a training prior) and
     ``online_constant_velocity``."""
     pair_checks: list[dict[str, Any]] = field(default_factory=list)
-    """Per tracked pair: ``anchor``, ``frame`` (indices), ``image_ratio``, ``consistency``
+    """Per tracked pair: ``anchor``, ``frame`` (indices), ``image_ratio``, ``image_motion_px``
+    (median measured motion, pixels at the network input), ``consistency``
     (None or [translation, rotation deg]), ``motion`` and ``variance`` [6] (the chained pair's
     and its variance, None without one)."""
 
@@ -155,6 +156,7 @@ def track_sequence(
                     "anchor": anchor,
                     "frame": i,
                     "image_ratio": answer.image_ratio,
+                    "image_motion_px": answer.image_motion_px,
                     "consistency": answer.consistency,
                     "motion": pose_to_motion(answer.relative).tolist(),
                     "variance": variance,
@@ -331,9 +333,11 @@ def _label_free(checks: list[dict[str, Any]]) -> dict[str, Any]:
     ratios = [c["image_ratio"] for c in checks if math.isfinite(c["image_ratio"])]
     agreement = [c["consistency"] for c in checks if c["consistency"] is not None]
     translation = [t for t, _r in agreement if math.isfinite(t)]
+    motion = [c["image_motion_px"] for c in checks if math.isfinite(c["image_motion_px"])]
     return {
         "image_ratio_median": _finite(float(np.median(ratios))) if ratios else None,
         "image_ratio_pairs": len(ratios),
+        "image_motion_px_median": _finite(float(np.median(motion))) if motion else None,
         "consistency_translation_median": (
             _finite(float(np.median(translation))) if translation else None
         ),

@@ -66,8 +66,8 @@ from remote_core.consistency import (
     CheckHistory,
     composition_disagreement,
     default_intrinsics,
-    flow_explanation_ratio,
     scale_intrinsics,
+    track_explanation_ratio,
 )
 from remote_core.frames import (
     CropSpec,
@@ -84,6 +84,7 @@ from remote_core.fusion import (
     network_variance,
 )
 from remote_core.geometry import vec_to_pose
+from remote_core.image_motion import to_grey, track_points
 from remote_core.motion_prior import MotionPrior, motion_to_pose, pose_to_motion
 from remote_core.perf.inference import prepare_for_inference
 from remote_core.stamps import (
@@ -158,6 +159,10 @@ class TrackedPose:
     image_ratio: float = math.nan
     """TRACKING only: the label-free image check's ratio (`remote_core.consistency`; NaN when
     not run)."""
+    image_motion_px: float = math.nan
+    """TRACKING only: the median measured image motion of the pair (pixels at the network
+    input, `remote_core.image_motion`; NaN when the image check did not run): below about a
+    pixel the network has little to see (NOTES §6)."""
     consistency: tuple[float, float] | None = None
     """TRACKING only, every ``consistency_interval``-th pair: (translation disagreement relative
     to the direct pair's translation, rotation disagreement in degrees)."""
@@ -191,6 +196,13 @@ class _Anchor:
     native_shape: tuple[int, int]
     tensor: torch.Tensor
     cache: Any = field(default=None)
+    _grey: NDArray[np.uint8] | None = field(default=None, repr=False)
+
+    def grey(self) -> NDArray[np.uint8]:
+        """The network input as [H, W] uint8 grey (made once), for the sparse tracks."""
+        if self._grey is None:
+            self._grey = to_grey(self.tensor.detach().to("cpu").numpy())
+        return self._grey
 
 
 class Tracker:
@@ -217,7 +229,8 @@ class Tracker:
             is the resolved one. bf16 runs a converted copy of ``model``.
         fusion: chain the pair motion fused with the motion prior (module docstring, 5); False
             chains the network's own (the paper's raw numbers).
-        image_check: run the label-free image check on each pair (needs the network's flow).
+        image_check: run the label-free image check on each pair (sparse tracks between the
+            two network inputs, `remote_core.image_motion`; every backend).
         consistency_interval: every n-th pair also predicts the double pair for the
             self-consistency check (one pair head more per n pairs); 0: never.
         motion_prior: the checkpoint's training motion prior (the filter's anchor); None: zero.
@@ -474,23 +487,22 @@ class Tracker:
 
     def _predict(
         self, anchor: _Anchor, tensor: torch.Tensor, *, reuse: bool = True
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None, NDArray[np.float64] | None, Any]:
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None, Any]:
         """The network's relative pose vector [7] anchor -> frame, its Laplace log-scales [6]
-        and flow [H, W, 2] (None where the network gives none), and the frame's feature cache.
+        (None where the network gives none), and the frame's feature cache.
         ``reuse`` False uses no cached features (an extra pair, e.g. the consistency check)."""
         with torch.inference_mode():
             detailed = getattr(self.model, "predict_detailed", None)
-            if detailed is not None and (self.fusion or self.image_check):
+            if detailed is not None and self.fusion:
                 out = detailed(anchor.tensor, tensor, anchor.cache if reuse else None)
                 log_scale = None if out.log_scale is None else _numpy(out.log_scale[0])
-                flow = None if out.flow is None else _numpy(out.flow[0]).transpose(1, 2, 0)
-                return _numpy(out.pose[0]), log_scale, flow, out.cache
+                return _numpy(out.pose[0]), log_scale, out.cache
             if self.reuse_features:
                 prev_cache = anchor.cache if reuse else None
                 out, cache = self.model.predict_pair(anchor.tensor, tensor, prev_cache=prev_cache)
             else:
                 out, cache = self.model(anchor.tensor, tensor), None
-        return _numpy(out[0]), None, None, cache
+        return _numpy(out[0]), None, cache
 
     def _intrinsics_at_input(self, native_shape: tuple[int, int]) -> NDArray[np.float64]:
         """K at the network input for frames of ``native_shape`` (height, width)."""
@@ -504,7 +516,7 @@ class Tracker:
         return self._input_K[native_shape]
 
     def _track(self, anchor: _Anchor, frame: _Anchor, started: float) -> TrackedPose:
-        vector, log_scale, flow, frame.cache = self._predict(anchor, frame.tensor)
+        vector, log_scale, frame.cache = self._predict(anchor, frame.tensor)
         # The output layer (``PoseOutput``) gives a unit quaternion whenever its input is finite,
         # and a finite relative pose chained onto a finite rigid pose stays finite: what can go
         # wrong is a non-finite output (e.g. NaN weights), and it never reaches the trajectory.
@@ -513,17 +525,19 @@ class Tracker:
             detail = f"network output not finite: {vector.tolist()}"
             return self._reject(frame.stamp_ns, started, "bad_output", detail)
         network = vec_to_pose(vector)
-        ratio = math.nan
-        if self.image_check and flow is not None:
+        ratio, motion_px = math.nan, math.nan
+        if self.image_check:
             valid = anchor.tensor[0].mean(dim=0).cpu().numpy() > self.frame_check.dark_level
+            tracks = track_points(anchor.grey(), frame.grey(), valid)
             K = self._intrinsics_at_input(frame.native_shape)
-            ratio = flow_explanation_ratio(flow, network, K, valid)
+            ratio = track_explanation_ratio(tracks.start, tracks.displacement, network, K)
+            motion_px = tracks.median_motion_px()
         consistency = self._consistency(frame, network)
         period = self.frame_period_ns
         span = self.frame_stride if period is None else (frame.stamp_ns - anchor.stamp_ns) / period
         variance = None if log_scale is None else network_variance(log_scale)
         fused = self.motion_filter.update(pose_to_motion(network), variance, span, ratio)
-        self.checks.add(ratio, consistency, fused)
+        self.checks.add(ratio, consistency, fused, motion_px)
         pair_variance: NDArray[np.float64] | None
         if self.fusion:
             relative, pair_variance = motion_to_pose(fused.motion), fused.variance
@@ -545,6 +559,7 @@ class Tracker:
             network_relative=network,
             fusion=fused,
             image_ratio=ratio,
+            image_motion_px=motion_px,
             consistency=consistency,
         )
 
@@ -559,7 +574,7 @@ class Tracker:
         before, first = self._before_anchor
         if before.native_shape != frame.native_shape:
             return None
-        vector, _scale, _flow, _cache = self._predict(before, frame.tensor, reuse=False)
+        vector, _scale, _cache = self._predict(before, frame.tensor, reuse=False)
         if not np.all(np.isfinite(vector)):
             return None
         return composition_disagreement(first, network, vec_to_pose(vector))
@@ -612,6 +627,7 @@ class Tracker:
         network_relative: NDArray[np.float64] | None = None,
         fusion: FusedMotion | None = None,
         image_ratio: float = math.nan,
+        image_motion_px: float = math.nan,
         consistency: tuple[float, float] | None = None,
     ) -> TrackedPose:
         return TrackedPose(
@@ -628,6 +644,7 @@ class Tracker:
             fusion=fusion,
             covariance=None if self._covariance is None else self._covariance.copy(),
             image_ratio=image_ratio,
+            image_motion_px=image_motion_px,
             consistency=consistency,
         )
 

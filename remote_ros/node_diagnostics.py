@@ -170,7 +170,9 @@ class NodeStats:
                 elif self.lost_since_ns is None:
                     self.lost_since_ns = answer.stamp_ns
             if answer.state is TrackState.TRACKING:
-                self.checks.add(answer.image_ratio, answer.consistency, answer.fusion)
+                self.checks.add(
+                    answer.image_ratio, answer.consistency, answer.fusion, answer.image_motion_px
+                )
             if answer.is_estimate:
                 self.last_covariance = answer.covariance
                 self.last_latency_s = latency_s
