@@ -31,9 +31,15 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from remote_core.geometry import rotation_angle
+from remote_core.image_motion import SparseTracks
 
 _MIN_FLOW_PX = 1e-3
 """Below this median flow magnitude (pixels) the ratio is undefined (nothing moved)."""
+MIN_CANDIDATES = 32
+"""Fewer textured grid points than this: too little texture to judge the images' match."""
+MIN_SUPPORT = 0.1
+"""Below this fraction of textured points tracked there and back, images a and b do not show
+the same surface (the simulator's uniform-noise frames: 0.02-0.04; its scenes: 0.24-0.87)."""
 
 
 def default_intrinsics(height: int, width: int, fov_deg: float = 90.0) -> NDArray[np.float64]:
@@ -88,6 +94,16 @@ def flow_explanation_ratio(
     rows, cols = np.nonzero(mask)
     start = np.stack([cols, rows], axis=1).astype(np.float64)
     return track_explanation_ratio(start, F[rows, cols], T, K)
+
+
+def image_check_ratio(tracks: SparseTracks, relative: ArrayLike, K: ArrayLike) -> float:
+    """The tracker's image check of one pair: `track_explanation_ratio` on ``tracks``; infinite
+    when the images do not match (at least `MIN_CANDIDATES` textured points, under
+    `MIN_SUPPORT` of them tracked: no motion of the network's can be explained by them); NaN
+    when it cannot judge (too little texture, too few tracks, nothing moved)."""
+    if tracks.candidates >= MIN_CANDIDATES and tracks.support < MIN_SUPPORT:
+        return math.inf
+    return track_explanation_ratio(tracks.start, tracks.displacement, relative, K)
 
 
 def track_explanation_ratio(
@@ -173,6 +189,7 @@ class CheckHistory:
         self._weights: deque[float] = deque(maxlen=self.size)
         self._inflation: deque[float] = deque(maxlen=self.size)
         self._motion: deque[float] = deque(maxlen=self.size)
+        self._unmatched: deque[bool] = deque(maxlen=self.size)
 
     def add(
         self,
@@ -186,6 +203,7 @@ class CheckHistory:
         pixels at the network input; NaN: not measured)."""
         if math.isfinite(ratio):
             self._ratios.append(float(ratio))
+        self._unmatched.append(ratio == math.inf)
         if math.isfinite(motion_px):
             self._motion.append(float(motion_px))
         if consistency is not None:
@@ -200,7 +218,8 @@ class CheckHistory:
     def summary(self) -> dict[str, float]:
         """``image_ratio_median`` (below 1: the predictions explain the measured flow),
         ``consistency_translation_median`` (relative to the predicted translation),
-        ``consistency_rotation_median_deg``, ``fusion_network_weight_mean`` (0: the prior,
+        ``consistency_rotation_median_deg``, ``image_unmatched_pairs`` (pairs whose images
+        did not match, `image_check_ratio`), ``fusion_network_weight_mean`` (0: the prior,
         1: the network), ``fusion_inflation_median``, ``image_motion_px_median`` (the
         measured motion per pair, pixels at the network input), and the pair counts; NaN where
         no pair gave the figure."""
@@ -211,6 +230,7 @@ class CheckHistory:
         return {
             "image_ratio_median": median(self._ratios),
             "image_ratio_pairs": len(self._ratios),
+            "image_unmatched_pairs": sum(self._unmatched),
             "image_motion_px_median": median(self._motion),
             "consistency_translation_median": median(self._translation),
             "consistency_rotation_median_deg": median(self._rotation),

@@ -338,6 +338,7 @@ def _label_free(checks: list[dict[str, Any]]) -> dict[str, Any]:
         "image_ratio_median": _finite(float(np.median(ratios))) if ratios else None,
         "image_ratio_pairs": len(ratios),
         "image_motion_px_median": _finite(float(np.median(motion))) if motion else None,
+        "image_unmatched_pairs": sum(c["image_ratio"] == math.inf for c in checks),
         "consistency_translation_median": (
             _finite(float(np.median(translation))) if translation else None
         ),

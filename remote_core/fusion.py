@@ -89,8 +89,9 @@ def network_variance(log_scale: ArrayLike) -> NDArray[np.float64]:
 
 def image_inflation(ratio: float, settings: FusionSettings) -> float:
     """Factor on the network's variance from the image check's ratio (1 where the prediction
-    explains the flow, or the ratio is unknown: NaN)."""
-    if not math.isfinite(ratio) or ratio <= settings.image_ratio_good:
+    explains the flow, or the ratio is unknown: NaN; the largest, `max_inflation`, where the
+    images do not match: infinite)."""
+    if math.isnan(ratio) or ratio <= settings.image_ratio_good:
         return 1.0
     factor = (ratio / settings.image_ratio_good) ** settings.image_inflation_power
     return float(min(factor, settings.max_inflation))

@@ -48,6 +48,14 @@ class SparseTracks:
 
     start: NDArray[np.float64]
     end: NDArray[np.float64]
+    candidates: int = 0
+    """Grid points on enough texture that the forward track converged: ``len(start)`` of them
+    also came back (few of many: images a and b do not show the same surface)."""
+
+    @property
+    def support(self) -> float:
+        """The fraction of ``candidates`` kept (NaN without candidates)."""
+        return len(self.start) / self.candidates if self.candidates else float("nan")
 
     @property
     def displacement(self) -> NDArray[np.float64]:
@@ -104,7 +112,8 @@ def track_points(
     in_image = np.all((end >= 0) & (end <= [width - 1, height - 1]), axis=1)
     good = (forward_ok[:, 0] == 1) & (backward_ok[:, 0] == 1) & in_image
     good &= np.isfinite(round_trip) & (round_trip <= s.max_round_trip_px)
-    return SparseTracks(start[good].astype(np.float64), end[good])
+    candidates = int(np.count_nonzero(forward_ok[:, 0] == 1))
+    return SparseTracks(start[good].astype(np.float64), end[good], candidates)
 
 
 def _lucas_kanade(

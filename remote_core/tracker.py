@@ -66,8 +66,8 @@ from remote_core.consistency import (
     CheckHistory,
     composition_disagreement,
     default_intrinsics,
+    image_check_ratio,
     scale_intrinsics,
-    track_explanation_ratio,
 )
 from remote_core.frames import (
     CropSpec,
@@ -530,7 +530,7 @@ class Tracker:
             valid = anchor.tensor[0].mean(dim=0).cpu().numpy() > self.frame_check.dark_level
             tracks = track_points(anchor.grey(), frame.grey(), valid)
             K = self._intrinsics_at_input(frame.native_shape)
-            ratio = track_explanation_ratio(tracks.start, tracks.displacement, network, K)
+            ratio = image_check_ratio(tracks, network, K)
             motion_px = tracks.median_motion_px()
         consistency = self._consistency(frame, network)
         period = self.frame_period_ns

@@ -8,7 +8,13 @@ import math
 import numpy as np
 import pytest
 
-from remote_core.consistency import track_explanation_ratio
+from remote_core.consistency import (
+    MIN_CANDIDATES,
+    MIN_SUPPORT,
+    image_check_ratio,
+    track_explanation_ratio,
+)
+from remote_core.fusion import FusionSettings, image_inflation
 from remote_core.geometry import relative_pose
 from remote_core.image_motion import SparseTracks, to_grey, track_points
 from remote_core.motion_prior import motion_to_pose, pose_to_motion
@@ -68,3 +74,17 @@ def test_bad_input_is_named() -> None:
     with pytest.raises(ValueError, match="start and displacement"):
         track_explanation_ratio(np.zeros((20, 2)), np.zeros((19, 2)), np.eye(4), np.eye(3))
     assert math.isnan(SparseTracks(np.zeros((0, 2)), np.zeros((0, 2))).median_motion_px())
+
+
+def test_images_that_do_not_match_are_unexplained_and_the_filter_falls_back() -> None:
+    rng = np.random.default_rng(1)
+    a, b = (rng.integers(0, 220, (128, 128)).astype(np.uint8) for _ in range(2))
+    tracks = track_points(a, b)
+    assert tracks.candidates >= MIN_CANDIDATES and tracks.support < MIN_SUPPORT
+    K = np.array([[64.0, 0, 64], [0, 64.0, 64], [0, 0, 1]])
+    assert image_check_ratio(tracks, np.eye(4), K) == math.inf
+    settings = FusionSettings()
+    assert image_inflation(math.inf, settings) == settings.max_inflation
+    assert image_inflation(math.nan, settings) == 1.0
+    same = track_points(a, a)
+    assert same.support > 0.9 and math.isnan(image_check_ratio(same, np.eye(4), K))
