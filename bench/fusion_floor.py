@@ -12,7 +12,11 @@ Cases (held-out seeds, none in the shipped file's training or validation data):
   file never saw (it saw randomised nasal and plain colon);
 * ``shifted``: the hardest: bench/finetune_domain_shift.py's texture and lighting family (paler
   tissue, dense vessels, dim warm light, strong highlights, JPEG), outside the randomisation
-  ranges of the training data, at the calibrated hand-held motion (NOTES §6).
+  ranges of the training data, at the calibrated hand-held motion (NOTES §6);
+* ``biased``: the good case's frames with the network's answers degraded the way NOTES §6
+  measured on real footage: translation x2.5 and a consistent rotation of 0.6 deg per pair
+  (plus 0.4 deg of noise per axis) that the images do not show; only the label-free image check
+  can tell (the innovations see a consistent bias as motion).
 
 For each, `remote evaluate`'s tracker runs with fusion on and off; prints the means of ATE, RTE
 (mm) and ROT (deg) for fused, raw and each prior (`remote_core.evaluate.prior_report`), the
@@ -31,16 +35,18 @@ import numpy as np
 import torch
 
 from remote_core.evaluate import prior_report, track_sequence
+from remote_core.geometry import make_pose, quat_exp, quat_to_rot, rot_to_quat, vec_to_pose
 from remote_core.sim import SimConfig, randomised_config, scenes, simulate
+from remote_core.tracker import Tracker
 from remote_core.tracker_options import load_tracker
 from remote_core.train.sources import InMemorySequence
 
-CASES = ("good", "tiny", "noise", "unseen", "shifted")
+CASES = ("good", "tiny", "noise", "unseen", "shifted", "biased")
 
 
 def case_sequence(case: str, frames: int, seed: int = 7950) -> InMemorySequence:
     """The simulated sequence of ``case`` (module docstring), 160 x 160 like the training data."""
-    if case in ("good", "noise"):
+    if case in ("good", "noise", "biased"):
         config = randomised_config("nasal", seed, frames, (160, 160), lens_distortion=True)
     elif case == "tiny":
         config = randomised_config("nasal", seed + 1, frames, (160, 160), lens_distortion=True)
@@ -78,12 +84,34 @@ def shifted_sequence(frames: int, seed: int) -> InMemorySequence:
         scenes.PROFILES["nasal"] = original
 
 
-def floor_case(checkpoint: str, seq: InMemorySequence) -> dict[str, Any]:
-    """Fused and raw means (ATE m, RTE m, ROT deg), the priors and the fused run's report."""
+def degrade_like_real_footage(tracker: Tracker, seed: int = 0) -> None:
+    """The ``biased`` case: ``tracker``'s network answers, translation x2.5, composed with a
+    consistent rotation of 0.6 deg per pair and 0.4 deg of noise per axis (NOTES §6)."""
+    rng = np.random.default_rng(seed)
+    network = tracker._predict
+    axis = np.array([0.6, 0.8, 0.0])
+    bias = make_pose(quat_to_rot(quat_exp(0.5 * np.radians(0.6) * axis)), np.zeros(3))
+
+    def degraded(anchor, tensor, *, reuse=True):
+        vector, log_scale, cache = network(anchor, tensor, reuse=reuse)
+        pose = vec_to_pose(vector)
+        noise = rng.normal(0.0, np.radians(0.4), 3)
+        turn = bias @ make_pose(quat_to_rot(quat_exp(0.5 * noise)), np.zeros(3))
+        pose = make_pose(pose[:3, :3] @ turn[:3, :3], 2.5 * pose[:3, 3])
+        return np.concatenate([pose[:3, 3], rot_to_quat(pose[:3, :3])]), log_scale, cache
+
+    tracker._predict = degraded  # type: ignore[method-assign]
+
+
+def floor_case(checkpoint: str, seq: InMemorySequence, degraded: bool = False) -> dict[str, Any]:
+    """Fused and raw means (ATE m, RTE m, ROT deg), the priors and the fused run's report;
+    ``degraded``: the network's answers degraded (`degrade_like_real_footage`)."""
     out: dict[str, Any] = {}
     for fusion in (True, False):
         loaded = load_tracker(checkpoint, fusion=fusion, threads=1, precision="fp32")
         loaded.tracker.set_intrinsics(seq.K)
+        if degraded:
+            degrade_like_real_footage(loaded.tracker)
         trajectory = track_sequence(loaded.tracker, seq)
         metrics = trajectory.metrics()
         key = "fused" if fusion else "raw"
@@ -129,7 +157,8 @@ def main(argv: list[str] | None = None) -> int:
         return calibration(args.checkpoint, args.frames, args.calibration)
     print("| case | run | ATE mm | RTE mm | ROT deg |\n| --- | --- | --- | --- | --- |")
     for case in args.cases:
-        result = floor_case(args.checkpoint, case_sequence(case, args.frames))
+        seq = case_sequence(case, args.frames)
+        result = floor_case(args.checkpoint, seq, degraded=case == "biased")
         report = result["report"]
         rows = [("fused", result["fused"]), ("raw", result["raw"])]
         rows += [(name, v) for name, v in report["priors"].items() if "missing" not in v]

@@ -7,8 +7,10 @@ vector rad; `remote_core.motion_prior.pose_to_motion`), three levels:
   random walk that may revert to an anchor: ``v_t = a v_{t-1} + (1 - a) mu + eta``,
   ``eta ~ N(0, Q)``; the anchor ``mu`` is the checkpoint's training motion prior (its mean
   per-pair motion, scaled to the pair's span), or zero motion without one. The velocity starts
-  at mu; by default ``a = 1``: it then follows the video's own motion and never reverts (on the
-  simulator, reverting to the training mean cost the sub-pixel-motion case 1.8x, docs/results.md);
+  at mu; by default ``a = 1`` for the translation: it then follows the video's own motion and
+  never reverts (on the simulator, reverting to the training mean cost the sub-pixel-motion case
+  1.8x, docs/results.md); ``a = 0.8`` per pair for the rotation, which reverts to mu's within a
+  few pairs (`FusionSettings.rotation_persistence`);
 * the pair's own motion ``m_t = v_t + w``, ``w ~ N(0, S)``: the pair-to-pair jitter, S from the
   training prior's ``jitter_std`` (its spread where it has none; without a prior
   `FusionSettings.default_jitter_std`); the velocity starts with the prior's spread;
@@ -50,7 +52,13 @@ class FusionSettings:
     """Constants of the filter (module docstring); the defaults are the tracker's."""
 
     velocity_persistence: float = 1.0
-    """``a``: how much of the velocity carries to the next pair (1: never reverts to mu)."""
+    """``a`` of the translation: how much of the velocity carries to the next pair (1: never
+    reverts to mu)."""
+    rotation_persistence: float = 0.8
+    """``a`` of the rotation vector: a scope's turn does not keep up for long, and a network
+    biased in rotation that the image check down-weights would otherwise leak its bias into
+    the velocity (bench/fusion_floor.py's ``biased`` case: ROT 1.36x -> 1.01x the better prior
+    at 0.8, the good case 0.90x -> 0.78x; docs/results.md)."""
     velocity_change: float = 0.1
     """Q as a fraction of S: how fast the velocity may change per pair."""
     default_jitter_std: tuple[float, ...] = (1e-3, 1e-3, 1e-3, 5e-3, 5e-3, 5e-3)
@@ -66,10 +74,9 @@ class FusionSettings:
     """R grows as ``(ratio / image_ratio_good) ** power`` above that."""
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.velocity_persistence <= 1.0:
-            raise ValueError(
-                f"velocity_persistence must be in [0, 1], got {self.velocity_persistence}"
-            )
+        for name in ("velocity_persistence", "rotation_persistence"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
         if self.velocity_change < 0 or self.innovation_window < 1 or self.max_inflation < 1:
             raise ValueError("velocity_change >= 0, innovation_window >= 1, max_inflation >= 1")
         if len(self.default_jitter_std) != 6 or min(self.default_jitter_std) <= 0:
@@ -180,7 +187,7 @@ class MotionFilter:
         return velocity, velocity_var + self.jitter(span)
 
     def _predicted_velocity(self, span: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        a = self.settings.velocity_persistence
+        a = np.repeat([self.settings.velocity_persistence, self.settings.rotation_persistence], 3)
         stride = self._reference_stride()
         # The state is per reference stride; a pair of another span scales it.
         scale = span / stride

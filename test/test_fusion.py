@@ -81,7 +81,7 @@ def test_without_a_head_the_noise_is_estimated_online() -> None:
 
 
 def test_constant_velocity_is_learned_from_the_past() -> None:
-    motion_filter = _filter(velocity_persistence=1.0)
+    motion_filter = _filter(velocity_persistence=1.0, rotation_persistence=1.0)
     velocity = np.array([1e-3, 0, 5e-4, 0, 2e-3, 0])
     for _ in range(50):
         motion_filter.update(velocity, np.full(6, 1e-12), 4.0)
@@ -92,6 +92,20 @@ def test_constant_velocity_is_learned_from_the_past() -> None:
     np.testing.assert_allclose(motion_filter.predict(2.0)[0], prior / 2, atol=1e-12)
     motion_filter.reset()
     np.testing.assert_allclose(motion_filter.predict(4.0)[0], PRIOR.mean)
+
+
+def test_the_rotation_velocity_reverts_to_the_anchor_where_the_network_says_nothing() -> None:
+    motion_filter = MotionFilter(None, reference_stride=4)
+    velocity = np.array([1e-3, 0, 5e-4, 0, 2e-3, 0])
+    for _ in range(50):
+        motion_filter.update(velocity, np.full(6, 1e-12), 4.0)
+    learnt = motion_filter.predict(4.0)[0]
+    for _ in range(20):  # an uninformative network: its motion carries no weight
+        motion_filter.update(velocity, np.full(6, 1e6), 4.0)
+    prior = motion_filter.predict(4.0)[0]
+    # The translation keeps its velocity; the rotation goes back to zero motion (0.8 ** 20).
+    np.testing.assert_allclose(prior[:3], learnt[:3], rtol=1e-3)
+    assert abs(prior[4]) < 0.02 * abs(learnt[4]) and abs(learnt[4]) > 0.3 * velocity[4]
 
 
 def test_zero_motion_is_the_anchor_without_a_training_prior() -> None:

@@ -97,7 +97,8 @@ def test_fusion_chains_the_fused_motion_and_keeps_the_networks(model) -> None:
     # The first pair: the prior's variance is S + a^2 P0 + q S with P0 = S (no training prior),
     # and the network's weight C / (C + R).
     settings, first = tracker.motion_filter.settings, results[0].fusion
-    share = 1.0 + settings.velocity_persistence**2 + settings.velocity_change
+    persistence = np.repeat([settings.velocity_persistence, settings.rotation_persistence], 3)
+    share = 1.0 + persistence**2 + settings.velocity_change
     np.testing.assert_allclose(first.prior_variance, share * tracker.motion_filter.jitter(2.0))
     c, r = first.prior_variance, first.network_variance
     np.testing.assert_allclose(first.network_weight, c / (c + r))
