@@ -61,9 +61,13 @@ class FusionSettings:
     at 0.8, the good case 0.90x -> 0.78x; docs/results.md)."""
     velocity_change: float = 0.1
     """Q as a fraction of S: how fast the velocity may change per pair."""
-    default_jitter_std: tuple[float, ...] = (1e-3, 1e-3, 1e-3, 5e-3, 5e-3, 5e-3)
+    default_jitter_std: tuple[float, ...] = (2.2e-4, 2.2e-4, 2.2e-4, 3.3e-3, 3.3e-3, 3.3e-3)
     """S's standard deviations (m, rad per pair of the reference stride) without a training
-    prior: NOTES §6's hand-held nasal endoscope moves about 0.7 mm and 0.2 deg per k = 4 pair."""
+    prior: the pair-to-pair change of the shipped file's training motion (0.21-0.23 mm and
+    0.15-0.23 deg per k = 4 pair, docs/results.md), whose motion is NOTES §6's hand-held nasal
+    endoscope's. (It was 1 mm and 0.29 deg, the motion itself rather than its change: the
+    filter then trusted a network biased like NOTES §6's real footage, bench/fusion_floor.py
+    ``biased`` ATE 1.55x -> 0.95x the better prior, and its covariance was 10-250x too wide.)"""
     innovation_window: int = 20
     """Pairs over which the innovations' mean square is taken (an exponential window)."""
     max_inflation: float = 1e4
