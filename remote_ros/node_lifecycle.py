@@ -346,6 +346,8 @@ class TrackerNode(LifecycleNode):
         self.get_logger().info(f"reset requested: restarting from {what}")
 
     def _publish_diagnostics(self) -> None:
+        if not self.context.ok():
+            return  # shutting down (SIGINT/SIGTERM): the publisher is gone with the context
         period = self._tracker.frame_period_ns
         live, trained = self._fov.live, self._fov.trained
         loop = self._loop

@@ -92,6 +92,11 @@ def main(args: list[str] | None = None) -> int:
         return 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        if rclpy.ok():
+            raise
+        # The signal shut the context down under a running callback (a timer's publish raced
+        # it): the stop the signal asked for, not an error.
     finally:
         if node is not None:
             node.close()

@@ -196,3 +196,12 @@ def test_compressed_images_with_image_transport_compressed(checkpoint: Path) -> 
                 assert link.wait_for(out, WAIT_S), f"no pose for stamp {stamp}"
     got = [pose_to_matrix(m) for m in link.poses.messages]
     np.testing.assert_allclose(np.stack(got), np.stack([p for _, p in expected]), atol=1e-6)
+
+
+def test_a_diagnostics_tick_after_the_context_shut_down_is_no_error(checkpoint: Path) -> None:
+    """The shutdown race of a SIGINT: the context goes first, a queued timer tick still runs
+    (it used to raise "publisher's context is invalid" out of spin: exit 1 and a traceback)."""
+    with tracker_node_in_process(checkpoint) as (node, _link):
+        node._publish_diagnostics()  # the live context: publishes
+        node.context.shutdown()
+        node._publish_diagnostics()
