@@ -10,17 +10,22 @@ when all its data are ``sim:`` specs (their intrinsics follow from the spec alon
 ``init_provenance`` (how its ``--init`` checkpoint was made, stage by stage) from the init files
 when it was trained before `remote train` recorded that, and ``flow_provenance`` (the flow
 network's own data seeds, epoch and EPE) from its ``flow_weights`` file when that is here and
-the run did not record it. Weights are stored as float16
+the run did not record it, and ``pair_error`` (the network's measured per-pair error, the
+fusion filter's floor) from ``--pair-error FILE`` (bench/fit_pair_error.py's JSON). Weights are
+stored as float16
 (restored to float32 on load), which halves the file.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
 from remote_core.models.checkpoint import load_checkpoint, save_checkpoint
+from remote_core.pair_error import METADATA_KEY as PAIR_ERROR_KEY
+from remote_core.pair_error import PairError
 from remote_core.train.intrinsics import cropped_camera
 from remote_core.train.loop import training_provenance
 from remote_core.train.provenance import flow_provenance
@@ -47,6 +52,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("source", help="a best.pt / last.pt from `remote train`")
     parser.add_argument("target", help="where to write the shipped checkpoint")
     parser.add_argument("--note", default="", help="free text stored as metadata['note']")
+    parser.add_argument(
+        "--pair-error",
+        metavar="JSON",
+        help="bench/fit_pair_error.py's JSON: stored as metadata['pair_error']",
+    )
     return parser
 
 
@@ -73,6 +83,10 @@ def main(argv: list[str] | None = None) -> int:
         metadata["intrinsics"] = cameras
     if args.note:
         metadata["note"] = args.note
+    if args.pair_error:
+        with open(args.pair_error) as handle:
+            entry = json.load(handle).get(PAIR_ERROR_KEY)
+        metadata[PAIR_ERROR_KEY] = PairError.from_metadata(entry).to_metadata()
     path = save_checkpoint(args.target, model, metadata, half=True)
     size = Path(path).stat().st_size
     print(

@@ -15,6 +15,7 @@
 #   more-ship      fp16 copy with provenance                              -> runs/more/shipped.pt
 #   colon          fine-tuning with plain (not randomised) colon sequences -> runs/colon
 #   calibrate      output scales again                                    -> runs/colon/calibrated.pt
+#   pair-error     the network's per-pair error on held-out nasal seeds   -> runs/colon/pair_error.json
 #   ship           the shipped file                                  -> remote_ros/data/remote_sim.pt
 # Wall times on the 2-core development machine are in docs/results.md.
 set -euo pipefail
@@ -26,7 +27,7 @@ if [[ ${1:-} == --dry-run ]]; then
 else
     source install/setup.bash
 fi
-all_steps="flow warm pose more more-calibrate more-ship colon calibrate ship"
+all_steps="flow warm pose more more-calibrate more-ship colon calibrate pair-error ship"
 steps=${*:-$all_steps}
 # The file the warm step starts from: remote_ros/data/remote_sim.pt as shipped at this commit
 # (the `remote` config at 64 x 64, "plane" attention, 29 epochs).
@@ -117,9 +118,14 @@ for step in $steps; do
         run python bench/calibrate_output.py runs/colon/best.pt runs/colon/calibrated.pt \
             --data $(specs 3400 3405 nasal 200 random)
         ;;
+    pair-error)
+        # The fusion filter's floor on the network's variance (docs/results.md).
+        run python bench/fit_pair_error.py runs/colon/calibrated.pt runs/colon/pair_error.json \
+            --seeds $(seq 7966 7989) --frames 60
+        ;;
     ship)
         run python bench/ship_checkpoint.py runs/colon/calibrated.pt remote_ros/data/remote_sim.pt \
-            --note "$NOTE"
+            --note "$NOTE" --pair-error runs/colon/pair_error.json
         ;;
     *)
         echo "unknown step $step (the steps: $all_steps)" >&2

@@ -15,19 +15,32 @@ vector rad; `remote_core.motion_prior.pose_to_motion`), three levels:
   training prior's ``jitter_std`` (its spread where it has none; without a prior
   `FusionSettings.default_jitter_std`); the velocity starts with the prior's spread;
 * the network's measurement ``z_t = m_t + e``, ``e ~ N(0, R_t)`` with ``R_t`` the network's
-  per-pair variance (``2 b^2`` of its Laplace head) times the label-free image check's
-  inflation (`image_inflation`: the prediction does not explain the measured flow), and at
-  least what the innovations say: their mean square over recent pairs (an exponential window
-  of `FusionSettings.innovation_window` pairs) less the prior's variance. So a head that
-  claims more confidence than its misses of the prior allow is overruled within a few tens of
-  pairs (a network that is noise on the user's video gets the noise's variance). Without a
-  head, ``R_t`` is that online estimate alone (at least 0.05 S), starting at S.
+  per-pair variance (``2 b^2`` of its Laplace head, and at least the checkpoint's measured
+  pair error, `remote_core.pair_error`) times the label-free image check's inflation
+  (`image_inflation`: the prediction does not explain the measured flow), and at least what
+  the innovations say: their mean square over recent pairs (an exponential window of
+  `FusionSettings.innovation_window` pairs) less the prior's variance. So a head that claims
+  more confidence than its misses of the prior allow is overruled within a few tens of pairs
+  (a network that is noise on the user's video gets the noise's variance). Without a head,
+  ``R_t`` is that online estimate alone, starting at S, and at least the measured pair error
+  (0.05 S without one): the pair error is a floor, never a claim of confidence.
 
 Per pair, with ``P`` the velocity variance after the prediction step and ``C = P + S``:
 the fused motion is ``v + C / (C + R) (z - v)`` with variance ``C R / (C + R)``; the velocity
 is updated with gain ``P / (C + R)``. So an uninformative network (R >> C) yields the prior
 (constant velocity, variance C) and a confident, consistent one (R << C) its own motion. All
 variances are diagonal (components independent), which keeps the algebra per component.
+
+The gain deliberately starts the velocity more certain than it is (at S's spread, not the
+motion's): the chain then learns the video's speed over several pairs rather than taking the
+first pair's word, which on the simulator's hard cases is worth more than it costs
+(bench/fusion_floor.py). The published variance is that estimator's true variance under the
+honest model, not the tuned one: a second velocity variance ``P_h`` starts at the motion's own
+spread (the training prior's, or `FusionSettings.default_motion_std`), the rotation's reverting
+with a stationary spread of the motion's (``Q_h = (1 - a^2)`` spread squared), and is carried
+with the same gains (Joseph form): with ``w = C / (C + R)`` and ``C_h = P_h + S``, the pair's
+variance is ``(1 - w)^2 C_h + w^2 R`` (``C R / (C + R)`` when ``P_h = P``), and
+``P_h <- (1 - g)^2 P_h + g^2 (S + R)`` with the velocity's gain ``g``.
 
 The fused variances are the relative pose's covariance; the tracker accumulates them along the
 chain for the published pose covariance (`accumulate_covariance`).
@@ -42,6 +55,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from remote_core.motion_prior import MotionPrior
+from remote_core.pair_error import PairError
 
 # The head predicts b for log q (half the angle); the rotation vector is twice log q.
 _LOG_Q_TO_ROTATION_VECTOR = 2.0
@@ -68,6 +82,11 @@ class FusionSettings:
     endoscope's. (It was 1 mm and 0.29 deg, the motion itself rather than its change: the
     filter then trusted a network biased like NOTES §6's real footage, bench/fusion_floor.py
     ``biased`` ATE 1.55x -> 0.95x the better prior, and its covariance was 10-250x too wide.)"""
+    default_motion_std: tuple[float, ...] = (1e-3, 1e-3, 1e-3, 5.2e-3, 5.2e-3, 5.2e-3)
+    """The spread of the motion itself (m, rad per pair of the reference stride) without a
+    training prior, for the published variance (module docstring): NOTES §6's hand-held nasal
+    endoscope moves 0.17-0.19 mm and 0.04-0.07 deg per frame (median; p90 0.29-0.35 mm and
+    0.07-0.13 deg), so about 1 mm and 0.3 deg per k = 4 pair."""
     innovation_window: int = 20
     """Pairs over which the innovations' mean square is taken (an exponential window)."""
     max_inflation: float = 1e4
@@ -83,10 +102,10 @@ class FusionSettings:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
         if self.velocity_change < 0 or self.innovation_window < 1 or self.max_inflation < 1:
             raise ValueError("velocity_change >= 0, innovation_window >= 1, max_inflation >= 1")
-        if len(self.default_jitter_std) != 6 or min(self.default_jitter_std) <= 0:
-            raise ValueError(
-                f"default_jitter_std: 6 positive numbers, got {self.default_jitter_std}"
-            )
+        for name in ("default_jitter_std", "default_motion_std"):
+            values = getattr(self, name)
+            if len(values) != 6 or min(values) <= 0:
+                raise ValueError(f"{name}: 6 positive numbers, got {values}")
 
 
 def network_variance(log_scale: ArrayLike) -> NDArray[np.float64]:
@@ -115,7 +134,7 @@ class FusedMotion:
     motion: NDArray[np.float64]
     """The fused pair motion."""
     variance: NDArray[np.float64]
-    """Its per-component variance."""
+    """Its per-component variance (the honest model's, module docstring)."""
     prior_motion: NDArray[np.float64]
     """The prior's motion for this pair (constant velocity)."""
     prior_variance: NDArray[np.float64]
@@ -142,8 +161,12 @@ class MotionFilter:
     """The stride (frame periods) the state and S refer to without a training prior (with one:
     its stride)."""
     settings: FusionSettings = field(default_factory=FusionSettings)
+    pair_error: PairError | None = None
+    """The network's measured per-pair error (checkpoint metadata ``pair_error``): the least
+    variance the network gets; None: none known."""
     _velocity: NDArray[np.float64] = field(init=False, repr=False)
     _velocity_var: NDArray[np.float64] = field(init=False, repr=False)
+    _honest_var: NDArray[np.float64] = field(init=False, repr=False)
     _innovation_power: NDArray[np.float64] = field(init=False, repr=False)
     pairs: int = field(init=False, default=0)
 
@@ -159,6 +182,7 @@ class MotionFilter:
         self._velocity_var = (
             self.jitter(stride).copy() if spread is None else np.square(np.maximum(spread, 1e-9))
         )
+        self._honest_var = self.motion_spread(stride)
         self._innovation_power = np.zeros(6)
         self.pairs = 0
 
@@ -184,6 +208,20 @@ class MotionFilter:
             std = np.maximum(self.training_prior.std, 1e-9)
         return np.square(std * (span / self._reference_stride()))
 
+    def motion_spread(self, span: float) -> NDArray[np.float64]:
+        """The motion's own variance [6] around mu for a pair of ``span`` frame periods: the
+        training prior's spread, or `FusionSettings.default_motion_std`."""
+        if self.training_prior is None:
+            std = np.asarray(self.settings.default_motion_std)
+        else:
+            std = np.maximum(self.training_prior.std, 1e-9)
+        return np.square(std * (span / self._reference_stride()))
+
+    def _persistence(self) -> NDArray[np.float64]:
+        return np.repeat(
+            [self.settings.velocity_persistence, self.settings.rotation_persistence], 3
+        )
+
     def predict(self, span: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """The prior for the next pair of ``span`` frame periods: (motion [6], variance C [6]).
         Does not change the state."""
@@ -191,13 +229,21 @@ class MotionFilter:
         return velocity, velocity_var + self.jitter(span)
 
     def _predicted_velocity(self, span: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        a = np.repeat([self.settings.velocity_persistence, self.settings.rotation_persistence], 3)
+        a = self._persistence()
         stride = self._reference_stride()
         # The state is per reference stride; a pair of another span scales it.
         scale = span / stride
         velocity = a * self._velocity + (1.0 - a) * self.anchor(stride)
         variance = a * a * self._velocity_var + self.settings.velocity_change * self.jitter(stride)
         return velocity * scale, variance * scale * scale
+
+    def _predicted_honest_var(self, span: float) -> NDArray[np.float64]:
+        """``P_h`` after the prediction step for a pair of ``span`` (module docstring)."""
+        a = self._persistence()
+        stride = self._reference_stride()
+        change = self.settings.velocity_change * self.jitter(stride)
+        change[3:] = (1.0 - a[3:] ** 2) * self.motion_spread(stride)[3:]
+        return (a * a * self._honest_var + change) * (span / stride) ** 2
 
     def update(
         self,
@@ -223,27 +269,33 @@ class MotionFilter:
             base = np.asarray(network_variance, dtype=np.float64)
             if base.shape != (6,) or not np.all(np.isfinite(base)) or np.any(base <= 0):
                 raise ValueError(f"network_variance: expected 6 positive numbers, got {base}")
-        claimed = jitter if base is None else base
+        floor = None if self.pair_error is None else self.pair_error.variance(span)
+        if base is not None and floor is not None:
+            base = np.maximum(base, floor)
         if self.pairs == 0:
             # Before any evidence the network is taken at its word (without a head: R = S).
-            self._innovation_power = spread + claimed
+            self._innovation_power = spread + (jitter if base is None else base)
         alpha = 1.0 / self.settings.innovation_window
         self._innovation_power = (1 - alpha) * self._innovation_power + alpha * innovation**2
         # What the innovations say the network's variance is: their power less the prior's.
         observed = self._innovation_power - spread
         if base is None:
-            r = np.maximum(observed, 0.05 * jitter) * image
+            least = 0.05 * jitter if floor is None else np.maximum(floor, 0.05 * jitter)
+            r = np.maximum(observed, least) * image
             innovation_factor = 1.0
         else:
             r = np.maximum(base * image, observed)
             innovation_factor = float(np.max(r / (base * image)))
         weight = spread / (spread + r)
         motion = prior + weight * innovation
-        variance = spread * r / (spread + r)
+        honest_var = self._predicted_honest_var(span)
+        variance = (1.0 - weight) ** 2 * (honest_var + jitter) + weight**2 * r
         gain = velocity_var / (spread + r)
         stride_scale = self._reference_stride() / span
         self._velocity = (prior + gain * innovation) * stride_scale
         self._velocity_var = (1.0 - gain) * velocity_var * stride_scale**2
+        honest_var = (1.0 - gain) ** 2 * honest_var + gain**2 * (jitter + r)
+        self._honest_var = honest_var * stride_scale**2
         self.pairs += 1
         return FusedMotion(
             motion=motion,

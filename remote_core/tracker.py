@@ -86,6 +86,7 @@ from remote_core.fusion import (
 from remote_core.geometry import vec_to_pose
 from remote_core.image_motion import to_grey, track_points
 from remote_core.motion_prior import MotionPrior, motion_to_pose, pose_to_motion
+from remote_core.pair_error import PairError
 from remote_core.perf.inference import prepare_for_inference
 from remote_core.stamps import (
     PERIOD_JUMP_PERIODS,
@@ -234,6 +235,8 @@ class Tracker:
         consistency_interval: every n-th pair also predicts the double pair for the
             self-consistency check (one pair head more per n pairs); 0: never.
         motion_prior: the checkpoint's training motion prior (the filter's anchor); None: zero.
+        pair_error: the checkpoint's measured per-pair network error (the least variance the
+            filter gives the network, `remote_core.pair_error`); None: none known.
         intrinsics: K [3, 3] of the native frames, for the image check; None: a 90 degree
             horizontal field of view at the network input (`set_intrinsics` changes it).
     """
@@ -261,6 +264,7 @@ class Tracker:
         image_check: bool = True,
         consistency_interval: int = 8,
         motion_prior: MotionPrior | None = None,
+        pair_error: PairError | None = None,
         intrinsics: ArrayLike | None = None,
     ) -> None:
         if consistency_interval < 0:
@@ -297,7 +301,7 @@ class Tracker:
         self.fusion = bool(fusion)
         self.image_check = bool(image_check)
         self.consistency_interval = int(consistency_interval)
-        self.motion_filter = MotionFilter(motion_prior, self.frame_stride)
+        self.motion_filter = MotionFilter(motion_prior, self.frame_stride, pair_error=pair_error)
         self.checks = CheckHistory()
         self._native_K = None if intrinsics is None else np.array(intrinsics, dtype=np.float64)
         self._input_K: dict[tuple[int, int], NDArray[np.float64]] = {}

@@ -5,8 +5,9 @@ The ROS node, ``remote evaluate``, ``remote bench`` and validation during traini
 trained with wherever it runs ("same poses offline and live"):
 
 1. defaults: the dataclass field defaults (the paper's k = 4, no crop, ...);
-2. the checkpoint: its metadata ``frame_stride``, ``crop`` and ``motion_prior`` (written by
-   ``remote train``; a ``crop`` of None there means trained on whole frames), and the
+2. the checkpoint: its metadata ``frame_stride``, ``crop``, ``motion_prior`` (written by
+   ``remote train``; a ``crop`` of None there means trained on whole frames) and
+   ``pair_error`` (``bench/fit_pair_error.py``), and the
    network input size of the model's config (``model.config.input_size``, (height, width),
    source ``model``);
 3. overrides: explicit node parameters or command-line flags; an override of None is "not
@@ -42,6 +43,7 @@ from numpy.typing import ArrayLike
 from remote_core.frames import CropSpec, FrameCheck, parse_crop
 from remote_core.models.remote import PoseNet, at_input_size
 from remote_core.motion_prior import MotionPrior, MotionPriorError
+from remote_core.pair_error import PairError, PairErrorError
 from remote_core.perf.backends import (
     check_backend,
     check_backend_precision,
@@ -53,7 +55,7 @@ from remote_core.perf.backends import (
 from remote_core.perf.inference import PRECISIONS
 from remote_core.tracker import Tracker
 
-CHECKPOINT_KEYS = ("frame_stride", "crop", "motion_prior")
+CHECKPOINT_KEYS = ("frame_stride", "crop", "motion_prior", "pair_error")
 """The checkpoint metadata entries that set tracker options (same names as the options)."""
 
 _FRAME_CHECK = FrameCheck()
@@ -146,6 +148,15 @@ def _check_motion_prior(value: Any) -> MotionPrior | None:
         raise ValueError(str(exc)) from None
 
 
+def _check_pair_error(value: Any) -> PairError | None:
+    if value is None or isinstance(value, PairError):
+        return value
+    try:
+        return PairError.from_metadata(value)
+    except PairErrorError as exc:
+        raise ValueError(str(exc)) from None
+
+
 _CHECKS = {
     "frame_stride": _check_frame_stride,
     "input_size": _check_input_size,
@@ -163,6 +174,7 @@ _CHECKS = {
     "image_check": _check_bool,
     "consistency_interval": _check_interval,
     "motion_prior": _check_motion_prior,
+    "pair_error": _check_pair_error,
 }
 
 
@@ -212,6 +224,9 @@ class TrackerOptions:
     motion_prior: MotionPrior | None = None
     """The training data's per-pair motion (checkpoint metadata ``motion_prior``): the fusion
     filter's anchor; None: zero motion."""
+    pair_error: PairError | None = None
+    """The network's measured per-pair error (checkpoint metadata ``pair_error``): the least
+    variance the fusion filter gives the network; None: none known."""
     sources: Mapping[str, str] = field(default_factory=dict, compare=False, repr=False)
     """Option name -> where its value came from: default, checkpoint, model or override."""
 
@@ -339,7 +354,7 @@ class TrackerOptions:
             return "torch's"
         if name in ("fusion", "image_check"):
             return "on" if value else "off"
-        if name == "motion_prior":
+        if name in ("motion_prior", "pair_error"):
             return "none" if value is None else f"{value.pairs} pairs at k={value.stride}"
         return str(value)
 

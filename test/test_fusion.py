@@ -36,8 +36,63 @@ def test_the_first_pair_is_the_inverse_variance_mean_of_prior_and_network() -> N
     r = expected_r
     expected = (prior / spread + z / r) / (1 / spread + 1 / r)
     np.testing.assert_allclose(fused.motion, expected)
-    np.testing.assert_allclose(fused.variance, 1 / (1 / spread + 1 / r))
-    np.testing.assert_allclose(fused.network_weight, spread / (spread + r))
+    w = spread / (spread + r)
+    np.testing.assert_allclose(fused.network_weight, w)
+    # The published variance is the honest model's: the velocity starts at the training
+    # spread on every axis, the rotation's with a stationary spread of the motion's.
+    settings = motion_filter.settings
+    a = np.repeat([settings.velocity_persistence, settings.rotation_persistence], 3)
+    S = motion_filter.jitter(4.0)
+    change = np.concatenate(
+        [settings.velocity_change * S[:3], (1 - a[3:] ** 2) * PRIOR.std[3:] ** 2]
+    )
+    honest = a * a * PRIOR.std**2 + change + S
+    np.testing.assert_allclose(fused.variance, (1 - w) ** 2 * honest + w**2 * r)
+    # Where the honest model is the tuned one, that is the inverse-variance fusion's variance.
+    np.testing.assert_allclose(fused.variance[:3], 1 / (1 / spread[:3] + 1 / r[:3]))
+
+
+def test_the_published_variance_is_the_filters_when_its_model_is_the_honest_one() -> None:
+    # Rotation persistence sqrt(0.9) makes the honest rotation Q (1 - a^2) spread^2 equal the
+    # tuned 0.1 S; a motion spread equal to S starts both velocity variances alike.
+    jitter = (2e-4, 2e-4, 2e-4, 3e-3, 3e-3, 3e-3)
+    settings = FusionSettings(
+        rotation_persistence=math.sqrt(0.9), default_jitter_std=jitter, default_motion_std=jitter
+    )
+    motion_filter = MotionFilter(None, 4, settings)
+    rng = np.random.default_rng(5)
+    for _ in range(12):
+        z = rng.normal(0.0, 1.0, 6) * np.array(jitter)
+        fused = motion_filter.update(z, np.square(jitter) * rng.uniform(0.5, 2.0, 6), 4.0)
+        c, r = fused.prior_variance, fused.network_variance
+        np.testing.assert_allclose(fused.variance, c * r / (c + r), rtol=1e-9)
+
+
+def test_the_published_variance_is_calibrated_on_the_honest_model() -> None:
+    """Sequences drawn from the honest model (module docstring), the network's error known to
+    the filter as its pair error: the normalised errors have unit variance on every axis."""
+    from remote_core.pair_error import PairError
+
+    settings = FusionSettings()
+    stride = 4
+    spread = np.asarray(settings.default_motion_std)
+    S = np.square(settings.default_jitter_std)
+    a = np.repeat([settings.velocity_persistence, settings.rotation_persistence], 3)
+    change = np.concatenate([settings.velocity_change * S[:3], (1 - a[3:] ** 2) * spread[3:] ** 2])
+    error = PairError(tuple(0.7 * np.sqrt(S)), stride, 100)
+    rng = np.random.default_rng(11)
+    normalised = []
+    for _ in range(400):
+        motion_filter = MotionFilter(None, stride, settings, pair_error=error)
+        velocity = rng.normal(0.0, spread)
+        for _ in range(15):
+            velocity = a * velocity + rng.normal(0.0, np.sqrt(change))
+            motion = velocity + rng.normal(0.0, np.sqrt(S))
+            z = motion + rng.normal(0.0, error.rms)
+            fused = motion_filter.update(z, None, float(stride))
+            normalised.append((fused.motion - motion) / np.sqrt(fused.variance))
+    variance = np.mean(np.square(normalised), axis=0)
+    assert np.all((variance > 0.85) & (variance < 1.15)), variance
 
 
 def test_an_uninformative_network_yields_the_prior() -> None:

@@ -28,12 +28,16 @@ MARGIN = 1.1
 """Fused may be at most this much worse than the better prior (ATE, RTE)."""
 
 
-def _sequence(case: str, seed: int = 7950, frames: int = FRAMES) -> InMemorySequence:
+def _sequence(
+    case: str, seed: int = 7950, frames: int = FRAMES, lens_distortion: bool = False
+) -> InMemorySequence:
     if case == "tiny":
         config = randomised_config("nasal", seed + 1, frames, (160, 160))
         config = dataclasses.replace(config, motion_scale=0.15)
     else:
-        config = randomised_config("nasal", seed, frames, (160, 160))
+        config = randomised_config(
+            "nasal", seed, frames, (160, 160), lens_distortion=lens_distortion
+        )
     rendered = list(simulate(config))
     images = [f.rgb for f in rendered]
     if case == "noise":
@@ -78,25 +82,30 @@ def test_the_image_check_on_the_simulators_exact_flow() -> None:
     assert flow_explanation_ratio(flow, motion_to_pose(wrong), sim.K, valid) > 0.3
 
 
-def _has_uncertainty_head() -> bool:
+def _has_variance_floor() -> bool:
     from remote_core.models.checkpoint import read_checkpoint
 
-    return bool(read_checkpoint(default_checkpoint())["config"].get("uncertainty_head", False))
+    stored = read_checkpoint(default_checkpoint())
+    head = bool(stored["config"].get("uncertainty_head", False))
+    return head or stored.get("metadata", {}).get("pair_error") is not None
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(1800)
 @pytest.mark.skipif(
-    not _has_uncertainty_head(),
-    reason="the shipped checkpoint has no uncertainty head yet (docs/results.md: how to ship "
-    "runs/uncertainty/remote_sim_fused.pt)",
+    not _has_variance_floor(),
+    reason="the shipped checkpoint has neither an uncertainty head nor a pair_error "
+    "(bench/fit_pair_error.py)",
 )
 def test_the_fused_covariance_is_calibrated_on_held_out_seeds() -> None:
-    """Loosely (docs/results.md has the figure): over three held-out seeds, the mean of the
-    per-component variances of error / predicted std is within 0.5-2."""
-    variances = []
-    for seed in (7960, 7961, 7962):
-        seq = _sequence("good", seed=seed, frames=60)
+    """docs/results.md has the figure: over six held-out seeds (not the pair error's), the
+    variance of error / predicted std is within a factor of 3 of 1 overall and of 5 on every
+    component. (Without the pair error: overall 6.5, tz 18.6.)"""
+    per_seed = []
+    for seed in range(7960, 7966):
+        seq = _sequence("good", seed=seed, frames=60, lens_distortion=True)
         report = prior_report(_run(seq, fusion=True), seq)
-        variances += list(report["covariance"]["normalised_error_variance"].values())
-    assert 0.5 <= float(np.mean(variances)) <= 2.0, variances
+        per_seed.append(list(report["covariance"]["normalised_error_variance"].values()))
+    per_component = np.mean(per_seed, axis=0)
+    assert 1 / 3 <= float(np.mean(per_component)) <= 3.0, per_component
+    assert np.all((per_component >= 0.2) & (per_component <= 5.0)), per_component

@@ -50,7 +50,7 @@ def test_merge_order_defaults_then_checkpoint_then_overrides(model) -> None:
         "reuse_features": "default", "precision": "override", "backend": "default",
         "threads": "default", "dark_level": "default", "bright_level": "default",
         "min_contrast": "default", "fusion": "default", "image_check": "default",
-        "consistency_interval": "default", "motion_prior": "default",
+        "consistency_interval": "default", "motion_prior": "default", "pair_error": "default",
     }  # fmt: skip
     line = options.describe()
     for part in (
@@ -83,6 +83,13 @@ def test_merge_order_defaults_then_checkpoint_then_overrides(model) -> None:
         ({}, {"precision": "fp8"}, "parameter precision: 'fp8' is not one of"),
         ({}, {"dark_level": 0.99}, r"dark_level 0.99 \(override\) must be below bright_level"),
         ({}, {"stride": 2}, r"parameter: unknown tracker options \['stride'\]"),
+        (
+            {"pair_error": {"rms": [1e-4] * 5, "stride": 4, "pairs": 9}},
+            {},
+            "checkpoint bad.pt metadata pair_error: checkpoint metadata 'pair_error': "
+            "PairError.rms: expected 6 positive numbers",
+        ),
+        ({"pair_error": {"stride": 4}}, {}, r"metadata pair_error: .*lacks \['rms', 'pairs'\]"),
     ],
 )
 def test_bad_values_name_the_option_and_its_source(metadata, overrides, message) -> None:
@@ -97,6 +104,12 @@ def test_checkpoint_metadata_reaches_the_tracker(model, tmp_path) -> None:
     loaded = load_tracker(path, frame_stride=5, precision="fp32")
     assert loaded.tracker.frame_stride == 5 and loaded.options.sources["crop"] == "checkpoint"
     assert loaded.metadata["crop"] == "center"
+    error = {"rms": [1e-4, 1e-4, 2e-4, 5e-3, 3e-3, 3e-3], "stride": 2, "pairs": 40}
+    measured = save_checkpoint(tmp_path / "e.pt", model, {"frame_stride": 2, "pair_error": error})
+    loaded = load_tracker(measured, precision="fp32")
+    assert loaded.options.sources["pair_error"] == "checkpoint"
+    floor = loaded.tracker.motion_filter.pair_error
+    assert floor is not None and floor.to_metadata()["rms"] == error["rms"]
     bad = save_checkpoint(tmp_path / "bad.pt", model, {"crop": [0, 0, 8]})
     with pytest.raises(ValueError, match=f"checkpoint {bad} metadata crop"):
         load_tracker(bad)

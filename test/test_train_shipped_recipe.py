@@ -55,7 +55,8 @@ def _parsed(argv: list[str]):
         return tool, args, reads, [out / "best.pt", out / "last.pt"]
     if argv[0] == "python":
         args = _bench_parser(argv[1]).parse_args(argv[2:])
-        return argv[1], args, [Path(args.source)], [Path(args.target)]
+        reads = [Path(p) for p in (args.source, getattr(args, "pair_error", None)) if p]
+        return argv[1], args, reads, [Path(args.target)]
     if argv[0] == "git" and argv[1] == "show":
         assert argv[3] == ">" and len(argv) == 5, argv
         return "git show", argv[2], [], [Path(argv[4])]
@@ -109,6 +110,9 @@ def test_the_commands_give_the_shipped_files_recorded_recipe(commands) -> None:
         assert tuple(args.loss_init) == (config["loss_init_s_t"], config["loss_init_s_q"])
     for args, recorded in zip(reversed(calibrations), stages[:2], strict=True):
         assert list(args.data) == recorded["output_calibration"]["data"]
+    (pair_error,) = [args for tool, args, *_ in commands if tool == "bench/fit_pair_error.py"]
+    specs = " ".join(f"sim:{s}:{pair_error.frames}:nasal:160x160:random" for s in pair_error.seeds)
+    assert metadata["pair_error"]["source"].endswith(specs)
     assert trains[0].flow_weights == stages[2]["flow_weights"]
 
 
