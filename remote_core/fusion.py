@@ -272,13 +272,18 @@ class MotionFilter:
         floor = None if self.pair_error is None else self.pair_error.variance(span)
         if base is not None and floor is not None:
             base = np.maximum(base, floor)
+        # The innovations' power is kept per reference stride, so pairs of other spans (pairs
+        # in flight, dropped frames) add to it in one unit.
+        stride_scale = self._reference_stride() / span
         if self.pairs == 0:
             # Before any evidence the network is taken at its word (without a head: R = S).
-            self._innovation_power = spread + (jitter if base is None else base)
+            self._innovation_power = (spread + (jitter if base is None else base)) * stride_scale**2
         alpha = 1.0 / self.settings.innovation_window
-        self._innovation_power = (1 - alpha) * self._innovation_power + alpha * innovation**2
+        self._innovation_power = (1 - alpha) * self._innovation_power + alpha * (
+            innovation * stride_scale
+        ) ** 2
         # What the innovations say the network's variance is: their power less the prior's.
-        observed = self._innovation_power - spread
+        observed = self._innovation_power / stride_scale**2 - spread
         if base is None:
             least = 0.05 * jitter if floor is None else np.maximum(floor, 0.05 * jitter)
             r = np.maximum(observed, least) * image
@@ -291,7 +296,6 @@ class MotionFilter:
         honest_var = self._predicted_honest_var(span)
         variance = (1.0 - weight) ** 2 * (honest_var + jitter) + weight**2 * r
         gain = velocity_var / (spread + r)
-        stride_scale = self._reference_stride() / span
         self._velocity = (prior + gain * innovation) * stride_scale
         self._velocity_var = (1.0 - gain) * velocity_var * stride_scale**2
         honest_var = (1.0 - gain) ** 2 * honest_var + gain**2 * (jitter + r)

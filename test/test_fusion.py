@@ -15,6 +15,7 @@ from remote_core.fusion import (
     network_variance,
 )
 from remote_core.motion_prior import MotionPrior, motion_to_pose, pose_to_motion
+from remote_core.pair_error import PairError
 
 PRIOR = MotionPrior((0.0, 0.0, 6e-4), (0.0, 1e-3, 0.0), (1e-4,) * 3, (1e-3,) * 3, 4, 100)
 
@@ -68,11 +69,12 @@ def test_the_published_variance_is_the_filters_when_its_model_is_the_honest_one(
         np.testing.assert_allclose(fused.variance, c * r / (c + r), rtol=1e-9)
 
 
-def test_the_published_variance_is_calibrated_on_the_honest_model() -> None:
+@pytest.mark.parametrize("spans", [(4,), (4, 8, 2)], ids=["at_the_stride", "mixed_spans"])
+def test_the_published_variance_is_calibrated_on_the_honest_model(spans) -> None:
     """Sequences drawn from the honest model (module docstring), the network's error known to
-    the filter as its pair error: the normalised errors have unit variance on every axis."""
-    from remote_core.pair_error import PairError
-
+    the filter as its pair error: the normalised errors have unit variance on every axis, also
+    where pairs span other than the reference stride (pairs in flight, dropped frames), whose
+    motion, jitter and error scale with the span."""
     settings = FusionSettings()
     stride = 4
     spread = np.asarray(settings.default_motion_std)
@@ -85,11 +87,13 @@ def test_the_published_variance_is_calibrated_on_the_honest_model() -> None:
     for _ in range(400):
         motion_filter = MotionFilter(None, stride, settings, pair_error=error)
         velocity = rng.normal(0.0, spread)
-        for _ in range(15):
+        for pair in range(15):
+            span = spans[pair % len(spans)]
+            scale = span / stride
             velocity = a * velocity + rng.normal(0.0, np.sqrt(change))
-            motion = velocity + rng.normal(0.0, np.sqrt(S))
-            z = motion + rng.normal(0.0, error.rms)
-            fused = motion_filter.update(z, None, float(stride))
+            motion = scale * (velocity + rng.normal(0.0, np.sqrt(S)))
+            z = motion + rng.normal(0.0, scale * np.asarray(error.rms))
+            fused = motion_filter.update(z, None, float(span))
             normalised.append((fused.motion - motion) / np.sqrt(fused.variance))
     variance = np.mean(np.square(normalised), axis=0)
     assert np.all((variance > 0.85) & (variance < 1.15)), variance
