@@ -52,6 +52,17 @@ def model() -> Iterator[torch.nn.Module]:
     torch.set_num_threads(threads)
 
 
+@pytest.fixture
+def one_thread() -> Iterator[None]:
+    """torch on one thread: on a CPU without native bf16 (AVX2 only) and both cores busy, two
+    threads ran the shipped file's bf16 pairs 15x slower than one (38 s against 2.4 s a pair,
+    the flake hunt of 79cd822 timed out on them)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture(scope="module")
 def keyframes() -> list[np.ndarray]:
     """Nine keyframes (every 4th frame) of a simulated colon sequence, 96x96."""
@@ -254,7 +265,7 @@ def test_the_bf16_tracker_trajectory_stays_close_to_the_fp32_one(model, keyframe
 
 
 @pytest.mark.slow
-def test_bf16_bounds_hold_for_the_shipped_checkpoint(keyframes) -> None:
+def test_bf16_bounds_hold_for_the_shipped_checkpoint(keyframes, one_thread) -> None:
     from remote_core.models.checkpoint import load_checkpoint
     from remote_ros.assets import MissingAssetError, default_checkpoint
 
