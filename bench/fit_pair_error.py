@@ -33,7 +33,7 @@ from remote_core.models.checkpoint import load_checkpoint, save_checkpoint
 from remote_core.motion_prior import pose_to_motion
 from remote_core.pair_error import METADATA_KEY, PairError, fit_pair_error
 from remote_core.sim import randomised_config, simulate
-from remote_core.tracker import TrackState
+from remote_core.tracked_pose import TrackState
 from remote_core.tracker_options import load_tracker
 
 DEFAULT_SEEDS = tuple(range(7966, 7990))

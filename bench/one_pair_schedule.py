@@ -22,7 +22,8 @@ import numpy as np
 import torch
 
 from remote_core.models import build_model, get_config
-from remote_core.tracker import Tracker, TrackState
+from remote_core.tracked_pose import TrackState
+from remote_core.tracker import Tracker
 
 
 def replay(fps: float, stride: int, pair_s: float, seconds: float) -> dict[str, float]:

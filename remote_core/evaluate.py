@@ -33,7 +33,8 @@ from remote_core.geometry import pose_to_vec, relative_pose
 from remote_core.metrics import MetricsError, compute_errors, summarize_errors
 from remote_core.motion_prior import motion_to_pose, pose_to_motion
 from remote_core.pipeline import answers
-from remote_core.tracker import Tracker, TrackState
+from remote_core.tracked_pose import TrackState
+from remote_core.tracker import Tracker
 from remote_core.tracker_options import TrackerOptions
 
 if TYPE_CHECKING:

@@ -54,7 +54,8 @@ from torch import Tensor
 from remote_core.frames import FrameError
 from remote_core.geometry import pose_to_vec
 from remote_core.models.remote import PairOutput, head_output, pair_output
-from remote_core.tracker import TrackedPose, Tracker
+from remote_core.tracked_pose import TrackedPose
+from remote_core.tracker import Tracker
 
 if TYPE_CHECKING:
     from remote_core.perf.inference import TrackerNetwork

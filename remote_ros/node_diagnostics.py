@@ -28,7 +28,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
 from remote_core.consistency import CheckHistory
-from remote_core.tracker import TrackedPose, TrackState
+from remote_core.tracked_pose import TrackedPose, TrackState
 
 if TYPE_CHECKING:
     from std_msgs.msg import Header

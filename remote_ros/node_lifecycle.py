@@ -32,7 +32,8 @@ from msg_bridge.pose import pose_to_matrix
 from msg_bridge.stamp import make_header
 from msg_bridge.types import rclpy_types
 from remote_core.pipeline import PairsInFlight
-from remote_core.tracker import Tracker, check_pose
+from remote_core.tracked_pose import check_pose
+from remote_core.tracker import Tracker
 from remote_ros.node_camera_info import (
     FovCheck,
     describe_fields_of_view,

@@ -43,7 +43,7 @@ from msg_bridge.stamp import make_header
 from msg_bridge.types import MessageTypes
 from remote_core.fusion import world_covariance
 from remote_core.geometry import quat_log, rot_to_quat
-from remote_core.tracker import TrackedPose
+from remote_core.tracked_pose import TrackedPose
 from remote_ros.node_frames import FrameSetup
 from remote_ros.node_params import NodeSettings
 from remote_ros.node_qos import OUTPUT_QOS

@@ -26,7 +26,8 @@ import numpy as np
 
 from remote_core.frames import FrameCheck
 from remote_core.pipeline import PairsInFlight
-from remote_core.tracker import TrackedPose, Tracker, TrackState
+from remote_core.tracked_pose import TrackedPose, TrackState
+from remote_core.tracker import Tracker
 from remote_ros.node_decode import DecodedFrame, FrameTag
 from remote_ros.node_diagnostics import NodeStats
 from remote_ros.node_frames import FrameSetup

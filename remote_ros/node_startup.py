@@ -12,7 +12,8 @@ import numpy as np
 from remote_core.models.checkpoint import CheckpointError
 from remote_core.perf.threads import auto_workers
 from remote_core.pipeline import overlap_refusal
-from remote_core.tracker import Tracker, check_pose
+from remote_core.tracked_pose import check_pose
+from remote_core.tracker import Tracker
 from remote_core.tracker_options import load_tracker
 from remote_ros.assets import MissingAssetError, default_checkpoint
 from remote_ros.node_params import NodeSettings, resolve_device

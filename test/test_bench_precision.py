@@ -32,7 +32,8 @@ from remote_core.perf.inference import (
     prepare_for_inference,
     resolve_precision,
 )
-from remote_core.tracker import Tracker, TrackState
+from remote_core.tracked_pose import TrackState
+from remote_core.tracker import Tracker
 
 SIZE = 64
 STRIDE = 4

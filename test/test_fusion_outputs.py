@@ -6,7 +6,7 @@ import numpy as np
 
 from remote_core.fusion import MotionFilter, adjoint, world_covariance
 from remote_core.motion_prior import motion_to_pose, pose_to_motion
-from remote_core.tracker import TrackedPose, TrackState
+from remote_core.tracked_pose import TrackedPose, TrackState
 from remote_ros.node_diagnostics import NodeStats
 
 POSE = motion_to_pose([0.1, -0.2, 0.3, 0.2, -0.4, 0.1])

@@ -23,7 +23,7 @@ import pytest
 
 from msg_bridge.pose import pose_to_matrix
 from msg_bridge.stamp import stamp_to_ns
-from remote_core.tracker import TrackState
+from remote_core.tracked_pose import TrackState
 from remote_ros.node_diagnostics import NodeStats
 from remote_ros.testing.node_fuzz import (
     REJECTED_KINDS,

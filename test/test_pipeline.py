@@ -17,7 +17,8 @@ from remote_core.frames import FrameCheck, FrameError, prepare_frame
 from remote_core.models.export import export_split_onnx
 from remote_core.perf.onnx_backend import OnnxPoseNet
 from remote_core.pipeline import PairsInFlight, PairTimeout, answers
-from remote_core.tracker import Tracker, TrackState
+from remote_core.tracked_pose import TrackState
+from remote_core.tracker import Tracker
 from remote_ros.testing.frame_publisher import synthetic_frame
 
 SIZE = 64

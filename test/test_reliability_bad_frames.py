@@ -30,7 +30,7 @@ from msg_bridge.stamp import stamp_to_ns
 from msg_bridge.types import rclpy_types
 from remote_core.evaluate import track_sequence
 from remote_core.frames import MAX_FRAME_ASPECT, MIN_FRAME_SIDE
-from remote_core.tracker import TrackedPose, TrackState
+from remote_core.tracked_pose import TrackedPose, TrackState
 from remote_core.tracker_options import load_tracker
 from remote_core.train.sources import InMemorySequence, simulate_sequence
 from remote_ros.node_diagnostics import NodeStats

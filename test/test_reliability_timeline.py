@@ -20,7 +20,8 @@ from remote_core.stamps import (
     StampVerdict,
     jump_limit_ns,
 )
-from remote_core.tracker import Tracker, TrackState
+from remote_core.tracked_pose import TrackState
+from remote_core.tracker import Tracker
 from remote_ros.testing.frame_publisher import synthetic_frame
 
 PERIOD = 50_000_000  # 20 Hz

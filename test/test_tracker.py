@@ -18,7 +18,8 @@ from remote_core.geometry import chain_poses, make_pose, quat_to_rot, vec_to_pos
 from remote_core.models import build_model, get_config
 from remote_core.models.checkpoint import CheckpointError, save_checkpoint
 from remote_core.motion_prior import motion_to_pose
-from remote_core.tracker import PoseError, Tracker, TrackState
+from remote_core.tracked_pose import PoseError, TrackState
+from remote_core.tracker import Tracker
 from remote_core.tracker_options import load_tracker
 from remote_ros.testing.frame_publisher import synthetic_frame
 

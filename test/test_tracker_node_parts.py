@@ -18,7 +18,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from msg_bridge.frames import WORLD_FRAME
-from remote_core.tracker import TrackedPose, TrackState
+from remote_core.tracked_pose import TrackedPose, TrackState
 from remote_ros.node_diagnostics import NodeStats
 from remote_ros.node_params import (
     PARAMETERS,

@@ -63,7 +63,8 @@ from remote_core.perf.timing import (
     reset_peak_rss,
 )
 from remote_core.pipeline import answers
-from remote_core.tracker import Tracker, TrackState
+from remote_core.tracked_pose import TrackState
+from remote_core.tracker import Tracker
 from remote_core.tracker_options import TrackerOptions
 
 if TYPE_CHECKING:
