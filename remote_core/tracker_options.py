@@ -30,7 +30,7 @@ crop: ...``.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from types import MappingProxyType
@@ -42,8 +42,8 @@ from numpy.typing import ArrayLike
 
 from remote_core.frames import CropSpec, FrameCheck, parse_crop
 from remote_core.models.remote import PoseNet, at_input_size
-from remote_core.motion_prior import MotionPrior, MotionPriorError
-from remote_core.pair_error import PairError, PairErrorError
+from remote_core.motion_prior import MotionPrior
+from remote_core.pair_error import PairError
 from remote_core.perf.backends import (
     check_backend,
     check_backend_precision,
@@ -139,22 +139,19 @@ def _check_interval(value: Any) -> int:
     return interval
 
 
-def _check_motion_prior(value: Any) -> MotionPrior | None:
-    if value is None or isinstance(value, MotionPrior):
-        return value
-    try:
-        return MotionPrior.from_metadata(value)
-    except MotionPriorError as exc:
-        raise ValueError(str(exc)) from None
+def _metadata_record(record: type[MotionPrior] | type[PairError]) -> Callable[[Any], Any]:
+    """The check of a checkpoint metadata record: None, a ``record`` already, or its metadata
+    form (``record.from_metadata``; its error, a ValueError, names the key)."""
 
+    def check(value: Any) -> MotionPrior | PairError | None:
+        if value is None or isinstance(value, record):
+            return value
+        try:
+            return record.from_metadata(value)
+        except ValueError as exc:
+            raise ValueError(str(exc)) from None
 
-def _check_pair_error(value: Any) -> PairError | None:
-    if value is None or isinstance(value, PairError):
-        return value
-    try:
-        return PairError.from_metadata(value)
-    except PairErrorError as exc:
-        raise ValueError(str(exc)) from None
+    return check
 
 
 _CHECKS = {
@@ -173,8 +170,8 @@ _CHECKS = {
     "fusion": _check_bool,
     "image_check": _check_bool,
     "consistency_interval": _check_interval,
-    "motion_prior": _check_motion_prior,
-    "pair_error": _check_pair_error,
+    "motion_prior": _metadata_record(MotionPrior),
+    "pair_error": _metadata_record(PairError),
 }
 
 
