@@ -103,12 +103,15 @@ def degrade_like_real_footage(tracker: Tracker, seed: int = 0) -> None:
     tracker._predict = degraded  # type: ignore[method-assign]
 
 
-def floor_case(checkpoint: str, seq: InMemorySequence, degraded: bool = False) -> dict[str, Any]:
+def floor_case(
+    checkpoint: str, seq: InMemorySequence, degraded: bool = False, **options: Any
+) -> dict[str, Any]:
     """Fused and raw means (ATE m, RTE m, ROT deg), the priors and the fused run's report;
-    ``degraded``: the network's answers degraded (`degrade_like_real_footage`)."""
+    ``degraded``: the network's answers degraded (`degrade_like_real_footage`); ``options``:
+    more tracker options (e.g. the keyframe rule's)."""
     out: dict[str, Any] = {}
     for fusion in (True, False):
-        loaded = load_tracker(checkpoint, fusion=fusion, threads=1, precision="fp32")
+        loaded = load_tracker(checkpoint, fusion=fusion, threads=1, precision="fp32", **options)
         loaded.tracker.set_intrinsics(seq.K)
         if degraded:
             degrade_like_real_footage(loaded.tracker)
@@ -151,14 +154,25 @@ def main(argv: list[str] | None = None) -> int:
         help="instead: the fused covariance's calibration on the good case at these seeds "
         "(mean square of error / predicted std per component, per seed and over them)",
     )
+    parser.add_argument(
+        "--keyframe-motion-px",
+        type=float,
+        metavar="PX",
+        help="keyframes by measured image motion (remote_core.keyframes; default: fixed stride)",
+    )
+    parser.add_argument("--keyframe-max-span", type=int, metavar="K", help="latest keyframe")
     args = parser.parse_args(argv)
+    rule = {
+        "keyframe_motion_px": args.keyframe_motion_px,
+        "keyframe_max_span": args.keyframe_max_span,
+    }
     torch.set_num_threads(1)
     if args.calibration:
         return calibration(args.checkpoint, args.frames, args.calibration)
     print("| case | run | ATE mm | RTE mm | ROT deg |\n| --- | --- | --- | --- | --- |")
     for case in args.cases:
         seq = case_sequence(case, args.frames)
-        result = floor_case(args.checkpoint, seq, degraded=case == "biased")
+        result = floor_case(args.checkpoint, seq, degraded=case == "biased", **rule)
         report = result["report"]
         rows = [("fused", result["fused"]), ("raw", result["raw"])]
         rows += [(name, v) for name, v in report["priors"].items() if "missing" not in v]

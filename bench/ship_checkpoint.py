@@ -11,9 +11,10 @@ when all its data are ``sim:`` specs (their intrinsics follow from the spec alon
 when it was trained before `remote train` recorded that, and ``flow_provenance`` (the flow
 network's own data seeds, epoch and EPE) from its ``flow_weights`` file when that is here and
 the run did not record it, and ``pair_error`` (the network's measured per-pair error, the
-fusion filter's floor) from ``--pair-error FILE`` (bench/fit_pair_error.py's JSON). Weights are
-stored as float16
-(restored to float32 on load), which halves the file.
+fusion filter's floor) from ``--pair-error FILE`` (bench/fit_pair_error.py's JSON), and the
+keyframe rule it is tracked with from ``--keyframe-motion-px PX --keyframe-max-span K``
+(`remote_core.keyframes`). Weights are stored as float16 (restored to float32 on load), which
+halves the file.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import json
 import sys
 from pathlib import Path
 
+from remote_core.keyframes import KeyframeRule
 from remote_core.models.checkpoint import load_checkpoint, save_checkpoint
 from remote_core.pair_error import METADATA_KEY as PAIR_ERROR_KEY
 from remote_core.pair_error import PairError
@@ -57,6 +59,19 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="JSON",
         help="bench/fit_pair_error.py's JSON: stored as metadata['pair_error']",
     )
+    parser.add_argument(
+        "--keyframe-motion-px",
+        type=float,
+        metavar="PX",
+        help="the keyframe rule the file is tracked with (remote_core.keyframes): stored as "
+        "metadata['keyframe_motion_px']",
+    )
+    parser.add_argument(
+        "--keyframe-max-span",
+        type=int,
+        metavar="K",
+        help="with --keyframe-motion-px: stored as metadata['keyframe_max_span']",
+    )
     return parser
 
 
@@ -87,6 +102,12 @@ def main(argv: list[str] | None = None) -> int:
         with open(args.pair_error) as handle:
             entry = json.load(handle).get(PAIR_ERROR_KEY)
         metadata[PAIR_ERROR_KEY] = PairError.from_metadata(entry).to_metadata()
+    if args.keyframe_motion_px is not None:
+        rule = KeyframeRule(
+            metadata.get("frame_stride", 4), args.keyframe_motion_px, args.keyframe_max_span or 16
+        )
+        metadata["keyframe_motion_px"] = rule.motion_px
+        metadata["keyframe_max_span"] = rule.max_span
     path = save_checkpoint(args.target, model, metadata, half=True)
     size = Path(path).stat().st_size
     print(

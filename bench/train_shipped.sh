@@ -125,7 +125,8 @@ for step in $steps; do
         ;;
     ship)
         run python bench/ship_checkpoint.py runs/colon/calibrated.pt remote_ros/data/remote_sim.pt \
-            --note "$NOTE" --pair-error runs/colon/pair_error.json
+            --note "$NOTE" --pair-error runs/colon/pair_error.json \
+            --keyframe-motion-px 1.5 --keyframe-max-span 16
         ;;
     *)
         echo "unknown step $step (the steps: $all_steps)" >&2

@@ -33,6 +33,13 @@
     # configure: k: a pose for every k-th frame by stamp (the paper: 4); 0: the
     # checkpoint's training stride (4 without one)
     frame_stride: 0
+    # configure: keyframes by measured image motion (pixels at the network input): a frame
+    # at or after frame_stride is the next keyframe once the image has moved this much;
+    # 0: the fixed stride (the paper's); negative: the checkpoint's (0 without one)
+    keyframe_motion_px: -1.0
+    # configure: with keyframe_motion_px, the latest keyframe in frame periods; 0: the
+    # checkpoint's (16 without one)
+    keyframe_max_span: 0
     # configure: network input size in pixels; 0 and 0: the model's (its config's input_size)
     input_height: 0
     input_width: 0

@@ -21,6 +21,10 @@ What it does with each frame (``Tracker.push(rgb, stamp_ns)``):
      estimated, so the pose is held and the frame becomes the new anchor: ``REANCHORED``.
    Because the early side never reaches past half a period, frame k-1 is never taken for frame k;
    a tolerance above 0.5 lets a late frame (k+1, ...) stand in for a dropped keyframe.
+   With ``keyframe_motion_px`` (`remote_core.keyframes`) the stride is the earliest keyframe: a
+   frame from span k on is the next keyframe once the measured image motion from the anchor
+   reaches that many pixels, or at span ``keyframe_max_span`` (which then takes k's place in the
+   window); until then ``push`` returns ``None`` for it too.
 2. Bad frames are skipped without losing the anchor. A frame fails the frame check
    (`remote_core.frames.FrameCheck`) when it is black, saturated or uniform (lens covered, a
    specular flash, blood or an instrument on the lens), or has a shape no camera gives (a side under
@@ -83,7 +87,8 @@ from remote_core.fusion import (
     network_variance,
 )
 from remote_core.geometry import vec_to_pose
-from remote_core.image_motion import to_grey, track_points
+from remote_core.image_motion import SparseTracks, to_grey, track_points
+from remote_core.keyframes import KeyframeRule
 from remote_core.motion_prior import MotionPrior, motion_to_pose, pose_to_motion
 from remote_core.pair_error import PairError
 from remote_core.perf.inference import prepare_for_inference
@@ -108,6 +113,8 @@ class _Anchor:
     native_shape: tuple[int, int]
     tensor: torch.Tensor
     cache: Any = field(default=None)
+    tracks: SparseTracks | None = field(default=None, repr=False)
+    """The sparse tracks from the anchor it pairs with, when the keyframe rule measured them."""
     _grey: NDArray[np.uint8] | None = field(default=None, repr=False)
 
     def grey(self) -> NDArray[np.uint8]:
@@ -123,7 +130,8 @@ class Tracker:
     Args:
         model: a PoseNet (``remote_core.models``): ``forward(prev, cur)`` and
             ``predict_pair(prev, cur, prev_cache)`` on RGB [1, 3, H, W] float in [0, 1].
-        frame_stride: k, the keyframe spacing in frame periods (the paper: 4).
+        frame_stride: k, the keyframe spacing in frame periods (the paper: 4); with
+            ``keyframe_motion_px`` the earliest keyframe (`remote_core.keyframes`).
         input_size: network input ``(height, width)`` as in ``RemoteConfig.input_size``;
             None: the model config's.
         crop: ``(x, y, width, height)`` cut from each native frame before resizing, or
@@ -150,6 +158,9 @@ class Tracker:
             filter gives the network, `remote_core.pair_error`); None: none known.
         intrinsics: K [3, 3] of the native frames, for the image check; None: a 90 degree
             horizontal field of view at the network input (`set_intrinsics` changes it).
+        keyframe_motion_px: median image motion (pixels at the network input) from which a
+            frame at or after ``frame_stride`` is the next keyframe; 0: the fixed stride.
+        keyframe_max_span: with ``keyframe_motion_px``, the latest keyframe (frame periods).
     """
 
     threads: int
@@ -177,11 +188,14 @@ class Tracker:
         motion_prior: MotionPrior | None = None,
         pair_error: PairError | None = None,
         intrinsics: ArrayLike | None = None,
+        keyframe_motion_px: float = 0.0,
+        keyframe_max_span: int = 16,
     ) -> None:
         if consistency_interval < 0:
             raise ValueError(f"consistency_interval must be >= 0, got {consistency_interval}")
-        if frame_stride < 1:
-            raise ValueError(f"frame_stride must be >= 1, got {frame_stride}")
+        self.keyframe_rule = KeyframeRule(
+            int(frame_stride), float(keyframe_motion_px), int(keyframe_max_span)
+        )
         if pairing_tolerance < 0:
             raise ValueError(f"pairing_tolerance must be >= 0, got {pairing_tolerance}")
         if frame_period_ns is not None and frame_period_ns <= 0:
@@ -198,10 +212,10 @@ class Tracker:
         except ValueError as exc:
             raise ValueError(f"crop: {exc}") from None
         self.pairing_tolerance = float(pairing_tolerance)
-        # The smallest span (frame periods) that makes a frame the next keyframe, and the
+        # The smallest span (frame periods) that makes a frame a keyframe candidate, and the
         # largest span at which a frame still pairs with the anchor.
         self._keyframe_span = self.frame_stride - min(self.pairing_tolerance, 0.5)
-        self._pairing_window = self.frame_stride + self.pairing_tolerance
+        self._pairing_window = self.keyframe_rule.latest_span + self.pairing_tolerance
         self.reuse_features = reuse_features
         self.frame_check = frame_check or FrameCheck()
         self._fixed_period_ns = frame_period_ns
@@ -371,9 +385,14 @@ class Tracker:
         if not self._within_window(span):
             detail = (
                 f"gap: {span:.2f} frame periods since the anchor frame, more than "
-                f"stride {self.frame_stride} + tolerance {self.pairing_tolerance}"
+                f"{self._latest_name()} {self.keyframe_rule.latest_span} + tolerance "
+                f"{self.pairing_tolerance}"
             )
             return self._reanchor(frame, started, detail, "gap")
+        if self.keyframe_rule.adaptive:
+            frame.tracks = self._tracks(anchor, frame)
+            if not self.keyframe_rule.ready(span, frame.tracks.median_motion_px()):
+                return None  # a frame between keyframes: too little image motion yet
         return self._track(anchor, frame, started)
 
     def run(self, frames: Iterable[tuple[NDArray[np.uint8], int]]) -> Iterator[TrackedPose]:
@@ -388,9 +407,17 @@ class Tracker:
         periods = max(PERIOD_JUMP_PERIODS, 2.0 * self._pairing_window)
         return jump_limit_ns(self.frame_period_ns, periods)
 
+    @property
+    def max_keyframe_span(self) -> int:
+        """The most frame periods between two keyframes (without dropped frames)."""
+        return self.keyframe_rule.latest_span
+
+    def _latest_name(self) -> str:
+        return "keyframe_max_span" if self.keyframe_rule.adaptive else "stride"
+
     def _within_window(self, span: float) -> bool:
         """Whether ``span`` (frame periods since the anchor), rounded to whole periods, is at
-        most stride + tolerance."""
+        most the latest keyframe's span + tolerance."""
         return math.floor(span + 0.5) <= self._pairing_window
 
     def _span(self, stamp_ns: int) -> float | None:
@@ -442,8 +469,7 @@ class Tracker:
         network = vec_to_pose(vector)
         ratio, motion_px = math.nan, math.nan
         if self.image_check:
-            valid = anchor.tensor[0].mean(dim=0).cpu().numpy() > self.frame_check.dark_level
-            tracks = track_points(anchor.grey(), frame.grey(), valid)
+            tracks = frame.tracks if frame.tracks is not None else self._tracks(anchor, frame)
             K = self._intrinsics_at_input(frame.native_shape)
             ratio = image_check_ratio(tracks, network, K)
             motion_px = tracks.median_motion_px()
@@ -477,6 +503,12 @@ class Tracker:
             image_motion_px=motion_px,
             consistency=consistency,
         )
+
+    def _tracks(self, anchor: _Anchor, frame: _Anchor) -> SparseTracks:
+        """Sparse tracks from the anchor's network input to the frame's, inside the anchor's
+        lit field of view."""
+        valid = anchor.tensor[0].mean(dim=0).cpu().numpy() > self.frame_check.dark_level
+        return track_points(anchor.grey(), frame.grey(), valid)
 
     def _consistency(
         self, frame: _Anchor, network: NDArray[np.float64]

@@ -6,8 +6,9 @@ trained with wherever it runs ("same poses offline and live"):
 
 1. defaults: the dataclass field defaults (the paper's k = 4, no crop, ...);
 2. the checkpoint: its metadata ``frame_stride``, ``crop``, ``motion_prior`` (written by
-   ``remote train``; a ``crop`` of None there means trained on whole frames) and
-   ``pair_error`` (``bench/fit_pair_error.py``), and the
+   ``remote train``; a ``crop`` of None there means trained on whole frames),
+   ``pair_error`` (``bench/fit_pair_error.py``) and the keyframe rule
+   (``keyframe_motion_px``, ``keyframe_max_span``: `remote_core.keyframes`), and the
    network input size of the model's config (``model.config.input_size``, (height, width),
    source ``model``);
 3. overrides: explicit node parameters or command-line flags; an override of None is "not
@@ -55,7 +56,14 @@ from remote_core.perf.backends import (
 from remote_core.perf.inference import PRECISIONS
 from remote_core.tracker import Tracker
 
-CHECKPOINT_KEYS = ("frame_stride", "crop", "motion_prior", "pair_error")
+CHECKPOINT_KEYS = (
+    "frame_stride",
+    "crop",
+    "motion_prior",
+    "pair_error",
+    "keyframe_motion_px",
+    "keyframe_max_span",
+)
 """The checkpoint metadata entries that set tracker options (same names as the options)."""
 
 _FRAME_CHECK = FrameCheck()
@@ -83,6 +91,15 @@ def _check_frame_stride(value: Any) -> int:
     if stride < 1:
         raise ValueError(f"must be >= 1 (frame periods between keyframes), got {stride}")
     return stride
+
+
+def _check_motion_px(value: Any) -> float:
+    motion = _real(value)
+    if motion < 0:
+        raise ValueError(
+            f"must be >= 0 pixels at the network input (0: fixed stride), got {motion}"
+        )
+    return motion
 
 
 def _check_input_size(value: Any) -> tuple[int, int] | None:
@@ -156,6 +173,8 @@ def _metadata_record(record: type[MotionPrior] | type[PairError]) -> Callable[[A
 
 _CHECKS = {
     "frame_stride": _check_frame_stride,
+    "keyframe_motion_px": _check_motion_px,
+    "keyframe_max_span": _check_frame_stride,
     "input_size": _check_input_size,
     "crop": parse_crop,
     "pairing_tolerance": _check_tolerance,
@@ -185,7 +204,13 @@ class TrackerOptions:
     """
 
     frame_stride: int = 4
-    """k: keyframes are k frame periods apart (by stamp); the paper's 4."""
+    """k: keyframes are k frame periods apart (by stamp); the paper's 4. With
+    ``keyframe_motion_px``: the earliest keyframe."""
+    keyframe_motion_px: float = 0.0
+    """Median image motion (pixels at the network input) from which a frame at or after
+    ``frame_stride`` is the next keyframe (`remote_core.keyframes`); 0: the fixed stride."""
+    keyframe_max_span: int = 16
+    """With ``keyframe_motion_px``: the latest keyframe, in frame periods after the anchor."""
     input_size: tuple[int, int] | None = None
     """Network input (height, width) in pixels; None: the model's config."""
     crop: CropSpec | None = None
@@ -244,6 +269,10 @@ class TrackerOptions:
             raise ValueError(f"sources: unknown options {sorted(unknown)}")
         full = {name: self.sources.get(name, "default") for name in option_names()}
         object.__setattr__(self, "sources", MappingProxyType(full))
+        if self.keyframe_motion_px > 0 and self.keyframe_max_span < self.frame_stride:
+            latest = f"keyframe_max_span {self.keyframe_max_span} ({full['keyframe_max_span']})"
+            earliest = f"frame_stride {self.frame_stride} ({full['frame_stride']})"
+            raise ValueError(f"{latest} is below {earliest}: the latest keyframe comes first")
 
     @classmethod
     def resolve(

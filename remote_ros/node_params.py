@@ -128,6 +128,21 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         int_range=(0, 100),
     ),
     ParamSpec(
+        "keyframe_motion_px",
+        -1.0,
+        "median image motion (pixels at the network input) from which a frame at or after "
+        "frame_stride is the next keyframe; 0: the fixed stride (the paper's); negative: the "
+        "checkpoint's (0 without one)",
+        float_range=(-1.0, 1000.0),
+    ),
+    ParamSpec(
+        "keyframe_max_span",
+        0,
+        "with keyframe_motion_px: the latest keyframe, in frame periods after the last one; 0: "
+        "the checkpoint's (16 without one)",
+        int_range=(0, 1000),
+    ),
+    ParamSpec(
         "input_height", 0, "network input height in pixels; 0: the model's", int_range=(0, 4096)
     ),
     ParamSpec(
@@ -356,6 +371,10 @@ class NodeSettings:
     precision: str
     backend: str
     frame_stride: int | None
+    keyframe_motion_px: float | None
+    """None: the checkpoint's (parameter negative)."""
+    keyframe_max_span: int | None
+    """None: the checkpoint's (parameter 0)."""
     """None: the checkpoint's (parameter 0)."""
     input_size: tuple[int, int] | None
     crop: tuple[int, int, int, int] | None
@@ -487,9 +506,12 @@ def settings_from_values(values: dict[str, Any]) -> NodeSettings:
                     f"parameters {name}/{other}: both are {frame!r}; a transform needs two frames"
                 )
     period = float(values.pop("frame_period"))
+    motion_px = float(values["keyframe_motion_px"])
     values.update(
         input_size=(int(height), int(width)) if height else None,
         frame_stride=values["frame_stride"] or None,
+        keyframe_motion_px=motion_px if motion_px >= 0 else None,
+        keyframe_max_span=values["keyframe_max_span"] or None,
         crop=tuple(crop) if crop != [0, 0, 0, 0] else None,
         initial_pose=_pose("initial_pose", values["initial_pose"]),
         camera_to_base=_pose("camera_to_base", values["camera_to_base"]),

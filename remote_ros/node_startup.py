@@ -50,6 +50,8 @@ def load_node_tracker(
             backend=settings.backend,
             threads=threads,
             frame_stride=settings.frame_stride,
+            keyframe_motion_px=settings.keyframe_motion_px,
+            keyframe_max_span=settings.keyframe_max_span,
             input_size=settings.input_size,
             crop=settings.crop,
             pairing_tolerance=settings.pairing_tolerance,

@@ -45,7 +45,8 @@ def test_merge_order_defaults_then_checkpoint_then_overrides(model) -> None:
     assert (options.frame_stride, options.crop, options.precision) == (3, "center", "fp32")
     assert options.input_size == (SIZE, SIZE) and options.pairing_tolerance == 1.0
     assert dict(options.sources) == {
-        "frame_stride": "override", "input_size": "model", "crop": "checkpoint",
+        "frame_stride": "override", "keyframe_motion_px": "default",
+        "keyframe_max_span": "default", "input_size": "model", "crop": "checkpoint",
         "pairing_tolerance": "default", "frame_period_ns": "default",
         "reuse_features": "default", "precision": "override", "backend": "default",
         "threads": "default", "dark_level": "default", "bright_level": "default",

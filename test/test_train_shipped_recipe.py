@@ -113,6 +113,11 @@ def test_the_commands_give_the_shipped_files_recorded_recipe(commands) -> None:
     (pair_error,) = [args for tool, args, *_ in commands if tool == "bench/fit_pair_error.py"]
     specs = " ".join(f"sim:{s}:{pair_error.frames}:nasal:160x160:random" for s in pair_error.seeds)
     assert metadata["pair_error"]["source"].endswith(specs)
+    ship = commands[-1][1]
+    assert (metadata["keyframe_motion_px"], metadata["keyframe_max_span"]) == (
+        ship.keyframe_motion_px,
+        ship.keyframe_max_span,
+    )
     assert trains[0].flow_weights == stages[2]["flow_weights"]
 
 

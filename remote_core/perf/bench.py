@@ -223,9 +223,12 @@ def bench_tracker_options(
 ) -> TrackerOptions:
     """The options the timed Tracker runs with: ``metadata`` (the checkpoint's, e.g. its crop
     and stride) overridden by the settings' precision, backend, threads and stride, at a fixed
-    frame period (`FRAME_PERIOD_NS`) so every keyframe pairs."""
+    frame period (`FRAME_PERIOD_NS`) and the fixed stride (no keyframe rule by image motion) so
+    every keyframe pairs. (The rule's cost for a frame it waits on is one sparse track,
+    bench/bench_image_check.py's figure; a keyframe's pair reuses that track.)"""
     overrides = {
         "frame_stride": settings.frame_stride,
+        "keyframe_motion_px": 0.0,
         "precision": settings.precision,
         "backend": settings.backend,
         "threads": settings.threads,

@@ -42,6 +42,42 @@ def add_frame_stride_argument(
     )
 
 
+def _pixels(text: str) -> float:
+    value = float(text)
+    if not value >= 0.0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a number of pixels >= 0, got {text}")
+    return value
+
+
+def add_keyframe_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--keyframe-motion-px PX`` and ``--keyframe-max-span K`` into ``args.keyframe_motion_px``
+    and ``args.keyframe_max_span`` (None: the checkpoint's, else the fixed stride and 16): the
+    keyframe rule of `remote_core.keyframes`, as the node's parameters of the same names."""
+    parser.add_argument(
+        "--keyframe-motion-px",
+        type=_pixels,
+        metavar="PX",
+        help="keyframes by measured image motion: a frame at or after the stride is the next "
+        "keyframe once the image has moved PX pixels (median, at the network input); 0: the "
+        "fixed stride (default: the checkpoint's, else 0)",
+    )
+    parser.add_argument(
+        "--keyframe-max-span",
+        type=_frame_stride,
+        metavar="K",
+        help="with --keyframe-motion-px: the latest keyframe, K frame periods after the last "
+        "(default: the checkpoint's, else 16)",
+    )
+
+
+def keyframe_overrides(args: argparse.Namespace) -> dict[str, float | int | None]:
+    """The tracker option overrides of `add_keyframe_arguments`' flags."""
+    return {
+        "keyframe_motion_px": args.keyframe_motion_px,
+        "keyframe_max_span": args.keyframe_max_span,
+    }
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Build the top-level parser with every discovered subcommand."""
     parser = argparse.ArgumentParser(

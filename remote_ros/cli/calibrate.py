@@ -113,6 +113,8 @@ def run(args: argparse.Namespace) -> int:
             device=args.device,
             override_label="option",
             frame_stride=args.frame_stride,
+            # The hand-eye's spans count keyframes: the fixed stride gives it the most pairs.
+            keyframe_motion_px=0.0,
             threads=_threads(args.threads),
         )
     except (CheckpointError, ValueError) as exc:

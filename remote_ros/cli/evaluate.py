@@ -27,7 +27,12 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from remote_ros.cli import UserError, add_frame_stride_argument
+from remote_ros.cli import (
+    UserError,
+    add_frame_stride_argument,
+    add_keyframe_arguments,
+    keyframe_overrides,
+)
 from remote_ros.cli._sources import (
     add_tf_label_arguments,
     camera_to_tool_from_args,
@@ -59,6 +64,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--json", metavar="FILE", help="also write the metrics JSON here")
     p.add_argument("--format", default="simcol", help="reader when BAG is a dataset folder")
     add_frame_stride_argument(p, None, "default: the checkpoint's training stride, else 4")
+    add_keyframe_arguments(p)
     p.add_argument(
         "--crop",
         nargs="+",
@@ -187,6 +193,7 @@ def run(args: argparse.Namespace) -> int:
         # Workers run one engine thread each: no start-up probe for them.
         "threads": 1 if workers > 1 and args.threads == "auto" else _threads(args.threads),
         "fusion": None if args.fusion is None else args.fusion == "on",
+        **keyframe_overrides(args),
     }
     if args.crop:
         # An override of None is "not given": whole frames are asked for by name.

@@ -41,6 +41,9 @@ if TYPE_CHECKING:
     from remote_core.models.remote import PoseNet
 
 DEFAULT_TIME_LIMIT_MIN = 10.0
+FIXED_STRIDE = {"keyframe_motion_px": 0.0}
+"""The hand-eye takes the base's pairs at the fixed stride (the most pairs per recording, at
+the spacing the fine-tune trains on), whatever keyframe rule the base is tracked with."""
 RAW_NETWORK = {"fusion": False}
 """Validation scores the network's own chain, not the chain fused with a motion prior (the
 tracker's default), so that epochs are chosen by what the network learnt."""
@@ -202,7 +205,9 @@ def run(args: argparse.Namespace) -> int:
     base = _checkpoint_path(args.checkpoint)
     try:
         model, base_metadata = load_checkpoint(base)
-        options = TrackerOptions.resolve(base_metadata, {}, model=model, checkpoint=str(base))
+        options = TrackerOptions.resolve(
+            base_metadata, FIXED_STRIDE, model=model, checkpoint=str(base)
+        )
     except (CheckpointError, ValueError) as exc:
         raise UserError(str(exc)) from exc
     sequences = open_sources([args.labelled], args.format)
