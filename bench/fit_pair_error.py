@@ -45,7 +45,10 @@ def measure(checkpoint: str, seeds: list[int], frames: int) -> PairError:
     for seed in seeds:
         config = randomised_config("nasal", seed, frames, (160, 160), lens_distortion=True)
         rendered = list(simulate(config))
-        loaded = load_tracker(checkpoint, fusion=False, threads=1, precision="fp32")
+        # Pairs at the fixed stride: the entry's error is per pair of its ``stride``.
+        loaded = load_tracker(
+            checkpoint, fusion=False, threads=1, precision="fp32", keyframe_motion_px=0.0
+        )
         tracker = loaded.tracker
         stride = tracker.frame_stride
         tracker.set_intrinsics(config.intrinsics())

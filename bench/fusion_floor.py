@@ -124,13 +124,14 @@ def floor_case(
     return out
 
 
-def calibration(checkpoint: str, frames: int, seeds: list[int]) -> int:
-    """Print the normalised-error variances of the fused pairs per seed and their mean."""
+def calibration(checkpoint: str, frames: int, seeds: list[int], **options: Any) -> int:
+    """Print the normalised-error variances of the fused pairs per seed and their mean
+    (``options``: more tracker options, as `floor_case`)."""
     names = ("tx", "ty", "tz", "rx", "ry", "rz")
     rows = []
     print("| seed | pairs | " + " | ".join(names) + " |\n|" + " --- |" * 8)
     for seed in seeds:
-        result = floor_case(checkpoint, case_sequence("good", frames, seed))
+        result = floor_case(checkpoint, case_sequence("good", frames, seed), **options)
         covariance = result["report"]["covariance"]
         values = [covariance["normalised_error_variance"][k] for k in names]
         rows.append(values)
@@ -158,7 +159,8 @@ def main(argv: list[str] | None = None) -> int:
         "--keyframe-motion-px",
         type=float,
         metavar="PX",
-        help="keyframes by measured image motion (remote_core.keyframes; default: fixed stride)",
+        help="keyframes by measured image motion (remote_core.keyframes; default: the "
+        "checkpoint's rule, the shipped file's 1.5 px at most 16 frames; 0: the fixed stride)",
     )
     parser.add_argument("--keyframe-max-span", type=int, metavar="K", help="latest keyframe")
     args = parser.parse_args(argv)
@@ -168,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     torch.set_num_threads(1)
     if args.calibration:
-        return calibration(args.checkpoint, args.frames, args.calibration)
+        return calibration(args.checkpoint, args.frames, args.calibration, **rule)
     print("| case | run | ATE mm | RTE mm | ROT deg |\n| --- | --- | --- | --- | --- |")
     for case in args.cases:
         seq = case_sequence(case, args.frames)

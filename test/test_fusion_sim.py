@@ -26,6 +26,9 @@ from remote_ros.assets import default_checkpoint
 FRAMES = 40
 MARGIN = 1.1
 """Fused may be at most this much worse than the better prior (ATE, RTE)."""
+FIXED_STRIDE = {"keyframe_motion_px": 0.0}
+"""The fusion figures below are the paper's fixed stride k = 4 (docs/results.md); the shipped
+file's own keyframe rule (by image motion) is checked apart."""
 
 
 def _sequence(
@@ -52,9 +55,14 @@ def _sequence(
     )
 
 
-def _run(seq: InMemorySequence, fusion: bool):
+def _run(seq: InMemorySequence, fusion: bool, **options):
+    """The shipped file's chain on ``seq`` (``options``: tracker options; default the fixed
+    stride)."""
     torch.set_num_threads(1)
-    loaded = load_tracker(default_checkpoint(), fusion=fusion, threads=1, precision="fp32")
+    options = options or FIXED_STRIDE
+    loaded = load_tracker(
+        default_checkpoint(), fusion=fusion, threads=1, precision="fp32", **options
+    )
     loaded.tracker.set_intrinsics(seq.K)
     return track_sequence(loaded.tracker, seq)
 
@@ -67,6 +75,20 @@ def test_fused_is_not_worse_than_the_better_prior_where_the_network_has_no_signa
     report = prior_report(_run(seq, fusion=True), seq)
     ratios = report["ratio_to_best_prior"]
     assert ratios["ATE"] <= MARGIN and ratios["RTE"] <= MARGIN, report
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_the_shipped_keyframe_rule_gives_sub_pixel_motion_the_baseline_it_needs() -> None:
+    """The tiny case (0.15x the hand-held translation) over 120 frames, as a user runs the
+    shipped file (its keyframe rule: 1.5 px, at most 16 frames): measured 0.44 / 0.56 / 1.03
+    the better prior (ATE / RTE / ROT) against 1.27 / 1.05 / 1.01 at the fixed stride."""
+    seq = _sequence("tiny", frames=120)
+    ruled = prior_report(_run(seq, fusion=True, keyframe_motion_px=None), seq)
+    fixed = prior_report(_run(seq, fusion=True), seq)
+    ratios, fixed_ratios = ruled["ratio_to_best_prior"], fixed["ratio_to_best_prior"]
+    assert ratios["ATE"] <= 0.8 and ratios["RTE"] <= 0.8 and ratios["ROT"] <= 1.1, ruled
+    assert ratios["ATE"] < fixed_ratios["ATE"] and ratios["RTE"] < fixed_ratios["RTE"]
 
 
 @pytest.mark.slow
