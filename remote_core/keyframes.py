@@ -61,3 +61,14 @@ class KeyframeRule:
         if not self.adaptive or math.floor(span + 0.5) >= self.max_span:
             return True
         return bool(motion_px >= self.motion_px)
+
+
+def describe_rule(rule: KeyframeRule) -> str:
+    """One phrase for logs and diagnostics, e.g. ``stride 4`` or ``keyframes at 1.5 px of image
+    motion, frames 4 to 16 after the last``."""
+    if not rule.adaptive:
+        return f"stride {rule.stride}"
+    return (
+        f"keyframes at {rule.motion_px:g} px of image motion, frames {rule.stride} to "
+        f"{rule.max_span} after the last"
+    )

@@ -7,7 +7,9 @@
    `bag_player` (publishing the bag's images) as three processes, resolved through the ament
    index the way `ros2 run remote_ros <exe>` resolves them.
    The bag plays at the camera's own rate (``--rate 1``) and the node runs with its defaults
-   (``--backend`` only when given), as a user runs it live.
+   (``--backend`` only when given), as a user runs it live, but for one: the paper's fixed
+   stride (``keyframe_motion_px:=0``), so that step 4 knows which images are keyframes (the
+   shipped file's own rule pairs frames by measured image motion, `remote_core.keyframes`).
 3. Score the recorded poses against the bag's ground truth with the paper's metrics, print the
    table, and write the plots, TUM files and metrics JSON.
 4. Print what real time looked like (`remote_ros.demo_timing`): keyframes asked for and
@@ -154,7 +156,9 @@ def run_pipeline(bag: Path, out: Path, checkpoint: str, rate: float, backend: st
     logs.mkdir(exist_ok=True)
     node_args = ["--ros-args", "-r", "image:=/camera/image_raw",
                  "-p", f"initial_pose:=[{x}, {y}, {z}, {qx}, {qy}, {qz}, {qw}]"]  # fmt: skip
-    node_args += ["-p", f"checkpoint:={checkpoint}"]
+    # The fixed stride: the real-time report counts every k-th image as a keyframe (the
+    # shipped file's keyframe rule by image motion would decide which, out of the watch's view).
+    node_args += ["-p", f"checkpoint:={checkpoint}", "-p", "keyframe_motion_px:=0.0"]
     if backend:
         node_args += ["-p", f"backend:={backend}"]
     node = start("tracker_node", *node_args, log=logs / "tracker_node.log")

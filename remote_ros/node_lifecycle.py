@@ -31,6 +31,7 @@ from msg_bridge.camera_info import CameraInfoError
 from msg_bridge.pose import pose_to_matrix
 from msg_bridge.stamp import make_header
 from msg_bridge.types import rclpy_types
+from remote_core.keyframes import describe_rule
 from remote_core.pipeline import PairsInFlight
 from remote_core.tracked_pose import check_pose
 from remote_core.tracker import Tracker
@@ -150,8 +151,9 @@ class TrackerNode(LifecycleNode):
         self._configured = True
         self._stats.on_lifecycle("inactive", "configured, not activated yet")
         self.get_logger().info(
-            f"configured: {self._checkpoint} on {tracker.device} ({tracker.precision}, stride "
-            f"{tracker.frame_stride}, input {tracker.input_size} HxW, {workers} pair(s) in "
+            f"configured: {self._checkpoint} on {tracker.device} ({tracker.precision}, "
+            f"{describe_rule(tracker.keyframe_rule)}, input {tracker.input_size} HxW, "
+            f"{workers} pair(s) in "
             f"flight); starting from the initial "
             f"pose {pose_text(frames.tracked_pose(tracker.initial_pose))} of "
             f"{frames.base or 'the camera'} in {frames.world} ({settings.world_axes} axes)"
@@ -362,6 +364,7 @@ class TrackerNode(LifecycleNode):
                 ),
                 "frame_period_s": "" if period is None else f"{period * 1e-9:.6f}",
                 "frame_stride": str(self._tracker.frame_stride),
+                "keyframe_rule": describe_rule(self._tracker.keyframe_rule),
                 "checkpoint": str(self._checkpoint),
                 "initial_pose": pose_text(frames.tracked_pose(loop.start_camera_pose())),
                 "world_frame": frames.world,

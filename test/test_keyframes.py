@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from torch import nn
 
-from remote_core.keyframes import KeyframeRule
+from remote_core.keyframes import KeyframeRule, describe_rule
 from remote_core.pipeline import answers
 from remote_core.tracked_pose import TrackState
 from remote_core.tracker import Tracker
@@ -67,6 +67,10 @@ def test_the_rule_decides_by_span_and_measured_motion() -> None:
     assert not rule.ready(4.0, 1.49) and rule.ready(4.0, 1.5) and rule.ready(9.0, 3.0)
     assert not rule.ready(12.0, math.nan)  # unmeasurable motion waits for the latest span
     assert rule.ready(15.6, 0.0) and rule.ready(16.0, math.nan) and not rule.ready(15.4, 0.0)
+    assert describe_rule(fixed) == "stride 4"
+    assert (
+        describe_rule(rule) == "keyframes at 1.5 px of image motion, frames 4 to 16 after the last"
+    )
 
 
 @pytest.mark.parametrize(

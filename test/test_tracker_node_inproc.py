@@ -375,3 +375,22 @@ def test_waiting_frames_stay_within_max_frames_while_a_pair_is_stuck(checkpoint:
         release.set()
         feed(node, [(synthetic_frame(i, height, width), START + i * PERIOD) for i in range(80, 87)])
         wait_poses(executor, out["pose"], 3)
+
+
+def test_the_node_pairs_frames_by_its_keyframe_rule_parameters(checkpoint: Path) -> None:
+    """keyframe_motion_px / keyframe_max_span reach the node's tracker: with a motion the
+    sliding camera never makes, every keyframe comes at the latest span (5 frame periods, not
+    the stride 2), as offline with the same options; /diagnostics names the rule."""
+    frames = frames_of(range(16))
+    rule = {"keyframe_motion_px": 1000.0, "keyframe_max_span": 5}
+    expected = offline(checkpoint, frames, **rule)
+    assert [(s - START) // PERIOD for s, _ in expected] == [0, 5, 10, 15]
+    with running_node(checkpoint, *rule.items()) as (node, _listener, executor, out):
+        feed(node, frames)
+        wait_poses(executor, out["pose"], len(expected))
+        _, values = diagnostics_now(node, executor, out)
+    assert stamps(out["pose"]) == [s for s, _ in expected]
+    assert (
+        values["keyframe_rule"]
+        == "keyframes at 1000 px of image motion, frames 2 to 5 after the last"
+    )
