@@ -121,7 +121,8 @@ for step in $steps; do
     pair-error)
         # The fusion filter's floor on the network's variance (docs/results.md).
         run python bench/fit_pair_error.py runs/colon/calibrated.pt runs/colon/pair_error.json \
-            --seeds $(seq 7966 7989) --frames 60
+            --seeds $(seq 7966 7989) --frames 60 \
+            --keyframe-motion-px 1.5 --keyframe-max-span 16 --rule-frames 120
         ;;
     ship)
         run python bench/ship_checkpoint.py runs/colon/calibrated.pt remote_ros/data/remote_sim.pt \

@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from remote_core.pair_error import PairError, PairErrorError, fit_pair_error
+from remote_core.pair_error import (
+    PairError,
+    PairErrorError,
+    SpanError,
+    fit_pair_error,
+    fit_span_errors,
+)
 
 
 def test_the_fit_is_the_rms_per_component() -> None:
@@ -48,3 +54,48 @@ def test_the_fit_refuses_arrays_that_are_not_pair_motions() -> None:
         fit_pair_error(np.zeros((4, 3)), np.zeros((4, 3)), 4)
     with pytest.raises(PairErrorError, match="at least 2 pairs"):
         fit_pair_error(np.zeros((1, 6)), np.zeros((1, 6)), 4)
+
+
+def test_errors_at_longer_spans_are_interpolated_log_log_and_scaled_outside() -> None:
+    base = np.array([1e-4, 1e-4, 2e-4, 3e-3, 3e-3, 1e-3])
+    at_16 = base * np.array([2.0, 2.0, 8.0, 2.0, 2.0, 8.0])  # z grows as span^1.5, x as ^0.5
+    error = PairError(tuple(base), 4, 100, "", (SpanError(16.0, tuple(at_16), 50),))
+    np.testing.assert_allclose(error.variance(4.0), base**2)
+    np.testing.assert_allclose(error.variance(16.0), at_16**2)
+    # Halfway in log span (8 frames): the geometric mean of the two RMS.
+    np.testing.assert_allclose(error.variance(8.0), base * at_16)
+    np.testing.assert_allclose(error.variance(2.0), (base / 2) ** 2)  # below: linear
+    np.testing.assert_allclose(error.variance(32.0), (2 * at_16) ** 2)  # above: linear
+    assert PairError.from_metadata(error.to_metadata()) == error
+
+
+def test_bad_span_entries_are_refused_by_name() -> None:
+    rms = (1e-4,) * 6
+    with pytest.raises(PairErrorError, match="must differ and exceed the stride 4"):
+        PairError(rms, 4, 10, "", (SpanError(4.0, rms, 10),))
+    with pytest.raises(PairErrorError, match="must differ and exceed the stride 4"):
+        PairError(rms, 4, 10, "", (SpanError(8.0, rms, 10), SpanError(8.0, rms, 12)))
+    with pytest.raises(PairErrorError, match=r"SpanError\.rms: expected 6 positive numbers"):
+        SpanError(8.0, (1e-4,) * 5, 10)
+    with pytest.raises(PairErrorError, match=r"'pair_error'.*'span'"):
+        PairError.from_metadata(
+            {"rms": list(rms), "stride": 4, "pairs": 3, "at_spans": [{"rms": list(rms)}]}
+        )
+
+
+def test_span_errors_come_in_bins_of_one_stride_scaled_to_the_bins_mean_span() -> None:
+    rng = np.random.default_rng(5)
+    spans = rng.integers(5, 17, 400).astype(float)
+    truth = rng.normal(0.0, 1e-3, (400, 6))
+    # An error proportional to the span squared: each bin's RMS follows its mean span.
+    predicted = truth + rng.normal(0.0, 1.0, (400, 6)) * 1e-5 * spans[:, None] ** 2
+    entries = fit_span_errors(predicted, truth, spans, 4, min_pairs=10)
+    np.testing.assert_allclose([e.span for e in entries], [6.5, 10.5, 14.5], atol=0.5)
+    assert sum(e.pairs for e in entries) == 400
+    for entry in entries:
+        assert 4 < entry.span <= 16
+        np.testing.assert_allclose(entry.rms, 1e-5 * entry.span**2, rtol=0.3)
+    few = fit_span_errors(predicted[:12], truth[:12], spans[:12], 4, min_pairs=10)
+    assert few == ()  # 12 pairs over three bins: none has 10
+    with pytest.raises(PairErrorError, match="3 spans for 400 pairs"):
+        fit_span_errors(predicted, truth, spans[:3], 4)

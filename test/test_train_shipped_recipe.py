@@ -111,8 +111,16 @@ def test_the_commands_give_the_shipped_files_recorded_recipe(commands) -> None:
     for args, recorded in zip(reversed(calibrations), stages[:2], strict=True):
         assert list(args.data) == recorded["output_calibration"]["data"]
     (pair_error,) = [args for tool, args, *_ in commands if tool == "bench/fit_pair_error.py"]
-    specs = " ".join(f"sim:{s}:{pair_error.frames}:nasal:160x160:random" for s in pair_error.seeds)
-    assert metadata["pair_error"]["source"].endswith(specs)
+
+    def specs(frames: int) -> str:
+        return " ".join(f"sim:{s}:{frames}:nasal:160x160:random" for s in pair_error.seeds)
+
+    source = metadata["pair_error"]["source"]
+    rule = f"keyframe_motion_px {pair_error.keyframe_motion_px}, keyframe_max_span "
+    rule += f"{pair_error.keyframe_max_span}"
+    assert source.endswith(
+        f"{specs(pair_error.frames)}; longer spans with {rule}: {specs(pair_error.rule_frames)}"
+    )
     ship = commands[-1][1]
     assert (metadata["keyframe_motion_px"], metadata["keyframe_max_span"]) == (
         ship.keyframe_motion_px,
