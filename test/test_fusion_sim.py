@@ -81,7 +81,7 @@ def test_fused_is_not_worse_than_the_better_prior_where_the_network_has_no_signa
 @pytest.mark.timeout(900)
 def test_the_shipped_keyframe_rule_gives_sub_pixel_motion_the_baseline_it_needs() -> None:
     """The tiny case (0.15x the hand-held translation) over 120 frames, as a user runs the
-    shipped file (its keyframe rule: 1.5 px, at most 16 frames): measured 0.44 / 0.56 / 1.03
+    shipped file (its keyframe rule: 1.5 px, at most 16 frames): measured 0.55 / 0.58 / 1.03
     the better prior (ATE / RTE / ROT) against 1.27 / 1.05 / 1.01 at the fixed stride."""
     seq = _sequence("tiny", frames=120)
     ruled = prior_report(_run(seq, fusion=True, keyframe_motion_px=None), seq)
