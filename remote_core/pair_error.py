@@ -168,6 +168,7 @@ def fit_pair_error(
 ) -> PairError:
     """The RMS per component of ``predicted - truth`` (both [N, 6] pair motions,
     `remote_core.motion_prior.pose_to_motion`) at ``stride``; PairErrorError for bad shapes."""
+    predicted = np.asarray(predicted, dtype=np.float64)
     rms = _rms(predicted, truth, "fit_pair_error")
     return PairError(tuple(float(v) for v in rms), stride, len(predicted), source)
 
