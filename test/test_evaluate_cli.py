@@ -231,3 +231,24 @@ def test_evaluate_scores_in_the_tool_frame_of_a_calibration_or_checkpoint(
     args = ["evaluate", str(bag), "--checkpoint", str(checkpoint), "--out", str(tmp_path / "b")]
     assert main([*args, "--calibration", str(bad), "--threads", "1"]) == 2
     assert f"{bad}: not a camera-to-tool calibration" in capsys.readouterr().err
+
+
+def test_evaluate_pairs_frames_by_the_keyframe_rule_it_is_given(bag, checkpoint, tmp_path):
+    """--keyframe-motion-px / --keyframe-max-span reach the tracker: a motion the simulated
+    camera never makes at 32 x 32 puts every keyframe at the latest span, 8 frames."""
+    out = tmp_path / "out"
+    args = ["--checkpoint", str(checkpoint), "--out", str(out), "--no-bag", "--threads", "1"]
+    rule = ["--keyframe-motion-px", "1000", "--keyframe-max-span", "8", "--backend", "torch"]
+    done = _remote("evaluate", str(bag), *args, *rule)
+    assert done.returncode == 0, done.stderr
+    stamps, _est = read_tum(out / "estimate.tum")
+    sequence = read_sequence(bag)
+    np.testing.assert_array_equal(stamps, sequence.stamps_ns[::8][: len(stamps)])
+    assert len(stamps) >= 2
+    run = json.loads((out / "run.json").read_text())
+    assert (
+        "keyframe_motion_px=1000.0 (override), keyframe_max_span=8 (override)"
+        in run["tracker_options"]
+    )
+    bad = _remote("evaluate", str(bag), *args, "--keyframe-motion-px", "-1")
+    assert bad.returncode == 2 and "--keyframe-motion-px: must be a number of pixels" in bad.stderr
