@@ -250,5 +250,10 @@ def test_evaluate_pairs_frames_by_the_keyframe_rule_it_is_given(bag, checkpoint,
         "keyframe_motion_px=1000.0 (override), keyframe_max_span=8 (override)"
         in run["tracker_options"]
     )
-    bad = _remote("evaluate", str(bag), *args, "--keyframe-motion-px", "-1")
-    assert bad.returncode == 2 and "--keyframe-motion-px: must be a number of pixels" in bad.stderr
+    from remote_ros.cli import main
+
+    stderr = io.StringIO()
+    with pytest.raises(SystemExit) as refused, redirect_stderr(stderr):
+        main(["evaluate", str(bag), *args, "--keyframe-motion-px", "-1"])
+    assert refused.value.code == 2
+    assert "--keyframe-motion-px: must be a number of pixels >= 0, got -1" in stderr.getvalue()
