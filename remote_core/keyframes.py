@@ -54,6 +54,13 @@ class KeyframeRule:
         """The span (frame periods) at which a frame is the next keyframe whatever it shows."""
         return self.max_span if self.adaptive else self.stride
 
+    def training_spans(self) -> tuple[int, ...]:
+        """The pair spacings (frame periods) training samples to match the rule: the stride
+        and its multiples up to ``max_span`` (the stride alone for the fixed stride)."""
+        if not self.adaptive:
+            return (self.stride,)
+        return tuple(range(self.stride, self.max_span + 1, self.stride))
+
     def ready(self, span: float, motion_px: float) -> bool:
         """Whether a frame at ``span`` frame periods after the anchor (at or past the earliest
         keyframe) with ``motion_px`` measured image motion (NaN: not measurable, e.g. too few

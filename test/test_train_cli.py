@@ -66,6 +66,22 @@ def test_train_then_resume_extends_the_run(tmp_path, remote):
     assert refused.returncode == 2 and "last.pt" in refused.stderr
 
 
+def test_a_run_with_a_keyframe_rule_trains_on_its_spacings_and_records_it(tmp_path, remote):
+    out = tmp_path / "ruled"
+    data = ["--data", "sim:41:13:colon:48x48", "--val", "sim:42:13:colon:48x48"]
+    rule = ["--keyframe-motion-px", "1.5", "--keyframe-max-span", "8"]
+    done = remote("train", *data, *TINY, *rule, "--epochs", "1", "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    assert "14 training pairs" in done.stderr  # 9 at 4 frames, 5 at 8
+    _, metadata = load_checkpoint(out / "best.pt")
+    assert (metadata["keyframe_motion_px"], metadata["keyframe_max_span"]) == (1.5, 8)
+    assert metadata["train_config"]["keyframe_motion_px"] == 1.5
+    refused = remote("train", *data, *TINY, "--keyframe-motion-px", "1", "--keyframe-max-span",
+                     "2", "--out", str(tmp_path / "bad"))  # fmt: skip
+    assert refused.returncode == 2
+    assert "keyframe_max_span must be >= frame_stride 4, got 2" in refused.stderr
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [

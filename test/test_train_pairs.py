@@ -66,6 +66,24 @@ def test_dataset_targets_are_relative_poses():
         assert float(item["cur"].min()) >= 0.0 and float(item["cur"].max()) <= 1.0
 
 
+def test_dataset_samples_every_spacing_a_keyframe_rule_pairs():
+    from remote_core.keyframes import KeyframeRule
+
+    spans = KeyframeRule(4, 1.5, 12).training_spans()
+    assert spans == (4, 8, 12) and KeyframeRule(4).training_spans() == (4,)
+    seq = _sequence(n=20)
+    data = PairDataset([seq], frame_stride=4, input_size=(16, 16), spans=spans)
+    gaps = sorted({p.cur - p.prev for p in data.pairs})
+    assert gaps == [4, 8, 12] and len(data) == (20 - 4) + (20 - 8) + (20 - 12)
+    item = data[len(data) - 1]
+    prev, cur = int(item["prev_index"]), int(item["cur_index"])
+    assert cur - prev == 12
+    expected = relative_pose(seq.poses[prev], seq.poses[cur])
+    np.testing.assert_allclose(vec_to_pose(item["target"].double().numpy()), expected, atol=1e-6)
+    with pytest.raises(ValueError, match="no pair at stride 24, 28"):
+        PairDataset([seq], frame_stride=4, input_size=(16, 16), spans=(24, 28))
+
+
 def test_dataset_without_any_valid_pair_names_the_sequences():
     seq = _sequence(n=6, valid=np.array([1, 0, 1, 0, 1, 0], dtype=bool))
     with pytest.raises(ValueError, match="toy0"):

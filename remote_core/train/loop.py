@@ -34,6 +34,7 @@ from torch.utils.data import DataLoader, DistributedSampler
 from tqdm import tqdm
 
 from remote_core.evaluate import evaluate_sequences
+from remote_core.keyframes import KeyframeRule
 from remote_core.losses import GeometricLoss
 from remote_core.models.checkpoint import save_checkpoint
 from remote_core.models.remote import PoseNet
@@ -62,6 +63,10 @@ class TrainConfig:
     loss_init_s_t: float = 0.0
     loss_init_s_q: float = -3.0
     frame_stride: int = 4
+    keyframe_motion_px: float = 0.0
+    """The keyframe rule the checkpoint is tracked with (`remote_core.keyframes`; 0: the fixed
+    stride); training samples its pair spacings (`KeyframeRule.training_spans`)."""
+    keyframe_max_span: int = 16
     seed: int = 0
     workers: int = 0
     steps_per_epoch: int | None = None
@@ -93,6 +98,14 @@ class TrainConfig:
         if bad:
             name = bad[0]
             raise ValueError(f"TrainConfig.{name}: invalid value {getattr(self, name)!r}")
+        try:
+            self.keyframe_rule()
+        except ValueError as exc:
+            raise ValueError(f"TrainConfig: {exc}") from None
+
+    def keyframe_rule(self) -> KeyframeRule:
+        """The keyframe rule of ``frame_stride``, ``keyframe_motion_px``, ``keyframe_max_span``."""
+        return KeyframeRule(self.frame_stride, self.keyframe_motion_px, self.keyframe_max_span)
 
 
 @dataclass
@@ -267,11 +280,17 @@ class Trainer:
 
     def _tracking_metadata(self) -> dict[str, Any]:
         """The metadata that sets a tracker's preprocessing (`remote_core.tracker_options`):
-        the training stride and crop (a list, ``"center"`` or None), so validation, the node and
-        ``remote evaluate`` cut and pair frames as training did."""
+        the training stride, keyframe rule and crop (a list, ``"center"`` or None), so
+        validation, the node and ``remote evaluate`` cut and pair frames as training did."""
         crop = self.train_set.crop
         listed = crop if crop is None or isinstance(crop, str) else [int(v) for v in crop]
-        return {"frame_stride": self.config.frame_stride, "crop": listed}
+        rule = self.config.keyframe_rule()
+        return {
+            "frame_stride": rule.stride,
+            "crop": listed,
+            "keyframe_motion_px": rule.motion_px,
+            "keyframe_max_span": rule.max_span,
+        }
 
     def _checkpoint_metadata(self, epochs_completed: int, metrics: dict | None) -> dict[str, Any]:
         return {

@@ -67,6 +67,9 @@ class PairDataset(Dataset):
     relative pose prev -> cur; ``flow`` float32 [2, H, W] pixels (only with ``flow_provider``);
     ``seq``, ``prev_index``, ``cur_index`` int64.
 
+    ``spans``: the pair spacings (frame periods) to sample, e.g. a keyframe rule's
+    (`remote_core.keyframes.KeyframeRule.training_spans`); None: ``frame_stride`` alone.
+
     ``input_size`` is (height, width) as ``RemoteConfig.input_size``; ``crop`` an optional
     (x, y, width, height) box in native pixels cut before resizing (the tracker's convention).
     ``cache_frames`` keeps each preprocessed frame in memory after its first decode (per process;
@@ -86,9 +89,11 @@ class PairDataset(Dataset):
         flow_provider: FlowProvider | None = None,
         cache_frames: bool = False,
         mirror: bool = False,
+        spans: Sequence[int] | None = None,
     ) -> None:
         self.sequences = list(sequences)
         self.frame_stride = int(frame_stride)
+        self.spans = tuple(int(s) for s in spans) if spans else (self.frame_stride,)
         self.input_size = (int(input_size[0]), int(input_size[1]))
         self.crop = crop
         self.jitter = jitter
@@ -108,13 +113,14 @@ class PairDataset(Dataset):
                     f"sequence {seq.name!r}: poses {poses.shape} / valid {valid.shape} do not "
                     f"match its {len(seq)} frames"
                 )
-            for prev, cur in valid_pairs(valid, self.frame_stride, step):
-                self.pairs.append(PairIndex(s, prev, cur))
+            for span in self.spans:
+                for prev, cur in valid_pairs(valid, span, step):
+                    self.pairs.append(PairIndex(s, prev, cur))
         if not self.pairs:
             names = ", ".join(repr(seq.name) for seq in self.sequences) or "no sequences"
+            spacing = ", ".join(map(str, self.spans))
             raise ValueError(
-                f"no pair at stride {self.frame_stride} with valid ground truth on both frames "
-                f"in {names}"
+                f"no pair at stride {spacing} with valid ground truth on both frames in {names}"
             )
 
     def __len__(self) -> int:

@@ -13,7 +13,7 @@ from dataclasses import fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from remote_ros.cli import UserError, add_frame_stride_argument
+from remote_ros.cli import UserError, add_frame_stride_argument, add_keyframe_arguments
 from remote_ros.cli._sources import (
     add_tf_label_arguments,
     camera_to_tool_from_args,
@@ -33,6 +33,8 @@ _LOOP_OPTIONS = (
     "loss_init_s_t",
     "loss_init_s_q",
     "frame_stride",
+    "keyframe_motion_px",
+    "keyframe_max_span",
     "seed",
     "workers",
     "steps_per_epoch",
@@ -111,6 +113,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "paper's; translations are in metres, so -6.91 -3 is the paper's 0 in mm)",
     )
     add_frame_stride_argument(p, None, "default 4")
+    add_keyframe_arguments(p)
     p.add_argument("--seed", type=int, help="seed of init, shuffling, augmentation (default 0)")
     p.add_argument("--workers", type=int, help="DataLoader worker processes (default 0)")
     p.add_argument("--steps-per-epoch", type=int, help="cap on batches per epoch")
@@ -367,6 +370,7 @@ def run(args: argparse.Namespace) -> int:
             train_set = PairDataset(
                 train_sequences,
                 frame_stride=config.frame_stride,
+                spans=config.keyframe_rule().training_spans(),
                 input_size=model.config.input_size,
                 crop=crop,
                 jitter=jitter,
