@@ -75,6 +75,8 @@ def node_params(options: argparse.Namespace, workers: int | None) -> list[str]:
         params["backend"] = options.backend
     if options.precision:
         params["precision"] = options.precision
+    if options.keyframe_motion_px is not None:
+        params["keyframe_motion_px"] = options.keyframe_motion_px
     if workers is not None:
         params["pair_workers"] = workers
         params["torch_threads"] = 1 if workers > 1 else 0
@@ -101,6 +103,10 @@ def main() -> int:
     )  # fmt: skip
     parser.add_argument("--backend", default="", help="default: the node's (auto)")
     parser.add_argument("--precision", default="", help="default: the node's (auto)")
+    parser.add_argument(
+        "--keyframe-motion-px", type=float,
+        help="the node's keyframe_motion_px (default: the checkpoint's rule; 0: fixed stride)",
+    )  # fmt: skip
     parser.add_argument("--json", type=Path, help="also write the figures to this file")
     parser.add_argument("--profile", type=Path, help="profile the node; JSON files in this folder")
     options = parser.parse_args()
@@ -158,11 +164,14 @@ def main() -> int:
             seconds = arrivals[-1][1] - began if arrivals else elapsed
             latencies = [arrived - link.sent_at[stamp] for stamp, arrived in arrivals]
             pair_time_s = stride / options.fps
+            spans = np.diff([stamp for stamp, _ in arrivals]) / interval_ns
             median, p90 = float(np.median(latencies)), float(np.quantile(latencies, 0.9))
             figures = {
                 "pair_workers": "default" if workers is None else workers,
                 "params": params,
                 "frame_stride": stride,
+                "keyframe_rule": link.values().get("keyframe_rule", ""),
+                "keyframe_span_median": float(np.median(spans)) if len(spans) else None,
                 "frames_sent": index - first,
                 "poses": len(arrivals),
                 "poses_per_s": round(len(arrivals) / seconds, 3),
@@ -189,7 +198,8 @@ def main() -> int:
         print(
             f"pair_workers {figures['pair_workers']} ({figures['pair_workers_running']} running): "
             f"{figures['poses_per_s']:.2f} poses/s (the stream asks "
-            f"{figures['keyframes_per_s_asked']:.2f}), {figures['dropped']} of "
+            f"{figures['keyframes_per_s_asked']:.2f} at the stride; {figures['keyframe_rule']}, "
+            f"median span {figures['keyframe_span_median']}), {figures['dropped']} of "
             f"{figures['frames_sent']} frames dropped, {figures['reanchored']} keyframes "
             f"re-anchored (too late to pair), publisher "
             f"{100 * figures['publisher_cpu_share']:.0f}% of a core, latency median "
