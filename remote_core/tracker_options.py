@@ -381,7 +381,11 @@ class TrackerOptions:
         if name in ("fusion", "image_check"):
             return "on" if value else "off"
         if name in ("motion_prior", "pair_error"):
-            return "none" if value is None else f"{value.pairs} pairs at k={value.stride}"
+            if value is None:
+                return "none"
+            longer = getattr(value, "at_spans", ())
+            spans = "".join(f", {e.pairs} at {e.span:.1f}" for e in longer)
+            return f"{value.pairs} pairs at k={value.stride}{spans}"
         return str(value)
 
 

@@ -12,6 +12,7 @@ from remote_core.pair_error import (
     fit_pair_error,
     fit_span_errors,
 )
+from remote_core.tracker_options import TrackerOptions
 
 
 def test_the_fit_is_the_rms_per_component() -> None:
@@ -67,6 +68,8 @@ def test_errors_at_longer_spans_are_interpolated_log_log_and_scaled_outside() ->
     np.testing.assert_allclose(error.variance(2.0), (base / 2) ** 2)  # below: linear
     np.testing.assert_allclose(error.variance(32.0), (2 * at_16) ** 2)  # above: linear
     assert PairError.from_metadata(error.to_metadata()) == error
+    options = TrackerOptions(pair_error=error)
+    assert "pair_error=100 pairs at k=4, 50 at 16.0 (default)" in options.describe()
 
 
 def test_bad_span_entries_are_refused_by_name() -> None:
