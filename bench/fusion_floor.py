@@ -40,6 +40,7 @@ from remote_core.sim import SimConfig, randomised_config, scenes, simulate
 from remote_core.tracker import Tracker
 from remote_core.tracker_options import load_tracker
 from remote_core.train.sources import InMemorySequence
+from remote_ros.cli import add_keyframe_arguments, keyframe_overrides
 
 CASES = ("good", "tiny", "noise", "unseen", "shifted", "biased")
 
@@ -106,7 +107,8 @@ def degrade_like_real_footage(tracker: Tracker, seed: int = 0) -> None:
 def floor_case(
     checkpoint: str, seq: InMemorySequence, degraded: bool = False, **options: Any
 ) -> dict[str, Any]:
-    """Fused and raw means (ATE m, RTE m, ROT deg), the priors and the fused run's report;
+    """Fused and raw means (ATE m, RTE m, ROT deg), the priors and the fused run's report,
+    and the scored frames' ``indices`` (the same for both chains: keyframes follow the images);
     ``degraded``: the network's answers degraded (`degrade_like_real_footage`); ``options``:
     more tracker options (e.g. the keyframe rule's)."""
     out: dict[str, Any] = {}
@@ -121,6 +123,7 @@ def floor_case(
         out[key] = {m: float(metrics[m]["mean"]) for m in ("ATE", "RTE", "ROT")}
         if fusion:
             out["report"] = prior_report(trajectory, seq)
+            out["indices"] = trajectory.indices
     return out
 
 
@@ -155,19 +158,9 @@ def main(argv: list[str] | None = None) -> int:
         help="instead: the fused covariance's calibration on the good case at these seeds "
         "(mean square of error / predicted std per component, per seed and over them)",
     )
-    parser.add_argument(
-        "--keyframe-motion-px",
-        type=float,
-        metavar="PX",
-        help="keyframes by measured image motion (remote_core.keyframes; default: the "
-        "checkpoint's rule, the shipped file's 1.5 px at most 16 frames; 0: the fixed stride)",
-    )
-    parser.add_argument("--keyframe-max-span", type=int, metavar="K", help="latest keyframe")
+    add_keyframe_arguments(parser)
     args = parser.parse_args(argv)
-    rule = {
-        "keyframe_motion_px": args.keyframe_motion_px,
-        "keyframe_max_span": args.keyframe_max_span,
-    }
+    rule = keyframe_overrides(args)
     torch.set_num_threads(1)
     if args.calibration:
         return calibration(args.checkpoint, args.frames, args.calibration, **rule)

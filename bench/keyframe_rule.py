@@ -7,8 +7,9 @@ once the image has moved PX pixels at the network input, at the latest K frame p
 last; ``0:K`` is the paper's fixed stride). For each of bench/fusion_floor.py's cases and each
 rule, the shipped file (fp32, one thread) tracks the sequence with fusion off (the network
 alone) and on, and the means of ATE, RTE and ROT are divided by those of "no motion" and of the
-better prior (no motion or online constant velocity) on the same frames. Prints one Markdown
-row per case, rule and chain with the number of pairs and their median span.
+better prior (no motion or online constant velocity) on the same frames (bench/fusion_floor.py's
+`floor_case`). Prints one Markdown row per case, rule and chain with the number of pairs and
+their median span.
 """
 
 from __future__ import annotations
@@ -22,10 +23,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from fusion_floor import CASES, case_sequence, degrade_like_real_footage
-
-from remote_core.evaluate import prior_report, track_sequence
-from remote_core.tracker_options import load_tracker
+from fusion_floor import CASES, case_sequence, floor_case
 
 METRICS = ("ATE", "RTE", "ROT")
 
@@ -39,32 +37,30 @@ def parse_rule(text: str) -> tuple[float, int]:
         raise argparse.ArgumentTypeError(f"a rule is PX:K (e.g. 1.5:16), got {text!r}") from None
 
 
-def score(checkpoint: str, case: str, seq, rule: tuple[float, int], fusion: bool) -> str:
-    """One Markdown row: ratios to no motion and to the better prior of the chain."""
+def rows(checkpoint: str, case: str, seq, rule: tuple[float, int]) -> list[str]:
+    """Two Markdown rows, the network alone and fused: ratios to no motion and to the better
+    prior (bench/fusion_floor.py's `floor_case` with the rule)."""
     motion_px, max_span = rule
-    loaded = load_tracker(
+    result = floor_case(
         checkpoint,
-        fusion=fusion,
-        threads=1,
-        precision="fp32",
+        seq,
+        degraded=case == "biased",
         keyframe_motion_px=motion_px,
         keyframe_max_span=max_span,
     )
-    loaded.tracker.set_intrinsics(seq.K)
-    if case == "biased":
-        degrade_like_real_footage(loaded.tracker)
-    trajectory = track_sequence(loaded.tracker, seq)
-    metrics = trajectory.metrics()
-    report = prior_report(trajectory, seq)
+    report = result["report"]
     still = report["priors"]["no_motion"]
-    to_still = " / ".join(f"{metrics[m]['mean'] / still[m]:.2f}" for m in METRICS)
-    to_best = " / ".join(f"{report['ratio_to_best_prior'][m]:.2f}" for m in METRICS)
-    spans = np.diff(trajectory.indices)
-    chain = "fused" if fusion else "network"
-    return (
-        f"| {case} | {motion_px:g}:{max_span} | {chain} | {len(spans)} | "
-        f"{np.median(spans):.0f} | {to_still} | {to_best} |"
-    )
+    spans = np.diff(result["indices"])
+    out = []
+    for chain, key in (("network", "raw"), ("fused", "fused")):
+        means = result[key]
+        to_still = " / ".join(f"{means[m] / still[m]:.2f}" for m in METRICS)
+        to_best = " / ".join(f"{means[m] / report['best_prior'][m]['mean']:.2f}" for m in METRICS)
+        out.append(
+            f"| {case} | {motion_px:g}:{max_span} | {chain} | {len(spans)} | "
+            f"{np.median(spans):.0f} | {to_still} | {to_best} |"
+        )
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -84,8 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     for case in args.cases:
         seq = case_sequence(case, args.frames)
         for rule in args.rules:
-            for fusion in (False, True):
-                print(score(args.checkpoint, case, seq, rule, fusion), flush=True)
+            print("\n".join(rows(args.checkpoint, case, seq, rule)), flush=True)
     return 0
 
 

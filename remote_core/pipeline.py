@@ -337,7 +337,7 @@ class PairsInFlight(Generic[Tag]):
         self.workers = workers
         self.net = tracker.model
         self.depth = workers if depth is None else depth
-        self.max_frames = self.depth * (tracker.max_keyframe_span + 2) + 1
+        self.max_frames = self.depth * (tracker.keyframe_rule.latest_span + 2) + 1
         """Frames the tracker may be behind by (frames between keyframes included)."""
         self._results = _WorkerResults(self.net, workers, on_done, wait_s)
         self._waiting: deque[_Waiting[Tag]] = deque()

@@ -407,11 +407,6 @@ class Tracker:
         periods = max(PERIOD_JUMP_PERIODS, 2.0 * self._pairing_window)
         return jump_limit_ns(self.frame_period_ns, periods)
 
-    @property
-    def max_keyframe_span(self) -> int:
-        """The most frame periods between two keyframes (without dropped frames)."""
-        return self.keyframe_rule.latest_span
-
     def _latest_name(self) -> str:
         return "keyframe_max_span" if self.keyframe_rule.adaptive else "stride"
 
