@@ -29,6 +29,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from remote_core.covariance_report import covariance_report
 from remote_core.geometry import pose_to_vec, relative_pose
 from remote_core.metrics import MetricsError, compute_errors, summarize_errors
 from remote_core.motion_prior import motion_to_pose, pose_to_motion
@@ -70,7 +71,8 @@ class Trajectory:
     """Per tracked pair: ``anchor``, ``frame`` (indices), ``image_ratio``, ``image_motion_px``
     (median measured motion, pixels at the network input), ``consistency``
     (None or [translation, rotation deg]), ``motion`` and ``variance`` [6] (the chained pair's
-    and its variance, None without one)."""
+    and its variance, None without one), ``pose_covariance`` [6, 6] (the published pose
+    covariance after the pair, None without one)."""
 
     def metrics(self, protocol: str = "paper") -> dict:
         """The metrics JSON document (``remote_core.metrics``) of this trajectory."""
@@ -161,6 +163,9 @@ def track_sequence(
                     "consistency": answer.consistency,
                     "motion": pose_to_motion(answer.relative).tolist(),
                     "variance": variance,
+                    "pose_covariance": (
+                        None if answer.covariance is None else answer.covariance.tolist()
+                    ),
                 }
             )
         if answer.is_estimate and valid[i]:
@@ -276,7 +281,6 @@ def evaluate_sequences(
 PRIOR_NAMES = ("no_motion", "constant_velocity", "online_constant_velocity")
 """The priors `prior_report` scores, in order."""
 SCORED = ("ATE", "RTE", "ROT")
-COMPONENTS = ("tx", "ty", "tz", "rx", "ry", "rz")
 
 
 def _finite(value: float | None) -> float | None:
@@ -293,8 +297,9 @@ def prior_report(trajectory: Trajectory, seq, protocol: str = "paper") -> dict[s
     - ``ratio_to_best_prior``: metric -> tracker mean / best prior's mean;
     - ``label_free``: medians over the pairs of the image-check ratio (below 1: the predictions
       explain the measured flow) and of the self-consistency disagreement, with counts;
-    - ``covariance``: per component, the variance of the pairs' normalised errors (error /
-      predicted std; 1 when calibrated), ``None`` where no pair had a variance.
+    - ``covariance``: per component, the mean square of the pairs' and of the poses' normalised
+      errors (error / published std; 1 when calibrated, `remote_core.covariance_report`),
+      ``None`` where none had a variance.
     """
     model = trajectory.metrics(protocol)
     priors: dict[str, dict[str, Any]] = {}
@@ -326,7 +331,7 @@ def prior_report(trajectory: Trajectory, seq, protocol: str = "paper") -> dict[s
         "best_prior": best,
         "ratio_to_best_prior": ratios,
         "label_free": _label_free(trajectory.pair_checks),
-        "covariance": _calibration(trajectory, seq),
+        "covariance": covariance_report(trajectory, seq),
     }
 
 
@@ -347,29 +352,6 @@ def _label_free(checks: list[dict[str, Any]]) -> dict[str, Any]:
             _finite(float(np.median([r for _t, r in agreement]))) if agreement else None
         ),
         "consistency_pairs": len(agreement),
-    }
-
-
-def _calibration(trajectory: Trajectory, seq) -> dict[str, Any]:
-    gt = np.asarray(seq.poses, dtype=np.float64)
-    valid = np.asarray(seq.valid, dtype=bool)
-    normalised = []
-    for check in trajectory.pair_checks:
-        a, b = check["anchor"], check["frame"]
-        if check["variance"] is None or not (valid[a] and valid[b]):
-            continue
-        truth = pose_to_motion(relative_pose(gt[a], gt[b]))
-        error = np.asarray(check["motion"]) - truth
-        normalised.append(error / np.sqrt(np.asarray(check["variance"])))
-    if not normalised:
-        return {"pairs": 0, "normalised_error_variance": None}
-    z = np.asarray(normalised)
-    return {
-        "pairs": len(z),
-        "normalised_error_variance": {
-            name: _finite(float(v))
-            for name, v in zip(COMPONENTS, np.mean(z**2, axis=0), strict=True)
-        },
     }
 
 

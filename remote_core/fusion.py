@@ -42,8 +42,10 @@ with the same gains (Joseph form): with ``w = C / (C + R)`` and ``C_h = P_h + S`
 variance is ``(1 - w)^2 C_h + w^2 R`` (``C R / (C + R)`` when ``P_h = P``), and
 ``P_h <- (1 - g)^2 P_h + g^2 (S + R)`` with the velocity's gain ``g``.
 
-The fused variances are the relative pose's covariance; the tracker accumulates them along the
-chain for the published pose covariance (`accumulate_covariance`).
+The fused variances are the relative pose's covariance, times the checkpoint's calibration
+scale where it has one (`remote_core.covariance_calibration`); the tracker chains them, with
+their correlation from pair to pair, into the published pose covariance
+(`remote_core.pose_covariance`).
 """
 
 from __future__ import annotations
@@ -134,7 +136,8 @@ class FusedMotion:
     motion: NDArray[np.float64]
     """The fused pair motion."""
     variance: NDArray[np.float64]
-    """Its per-component variance (the honest model's, module docstring)."""
+    """Its per-component variance (the honest model's, module docstring, times the calibration
+    scale)."""
     prior_motion: NDArray[np.float64]
     """The prior's motion for this pair (constant velocity)."""
     prior_variance: NDArray[np.float64]
@@ -164,6 +167,9 @@ class MotionFilter:
     pair_error: PairError | None = None
     """The network's measured per-pair error (checkpoint metadata ``pair_error``): the least
     variance the network gets; None: none known."""
+    variance_scale: tuple[float, ...] | None = None
+    """Factor [6] on the published variance (`FusedMotion.variance`) from the checkpoint's
+    covariance calibration; it changes no gain and no pose. None: 1."""
     _velocity: NDArray[np.float64] = field(init=False, repr=False)
     _velocity_var: NDArray[np.float64] = field(init=False, repr=False)
     _honest_var: NDArray[np.float64] = field(init=False, repr=False)
@@ -295,6 +301,8 @@ class MotionFilter:
         motion = prior + weight * innovation
         honest_var = self._predicted_honest_var(span)
         variance = (1.0 - weight) ** 2 * (honest_var + jitter) + weight**2 * r
+        if self.variance_scale is not None:
+            variance = variance * np.asarray(self.variance_scale)
         gain = velocity_var / (spread + r)
         self._velocity = (prior + gain * innovation) * stride_scale
         self._velocity_var = (1.0 - gain) * velocity_var * stride_scale**2
@@ -312,41 +320,3 @@ class MotionFilter:
             image_inflation=image,
             innovation_inflation=innovation_factor,
         )
-
-
-def accumulate_covariance(
-    covariance: ArrayLike, relative: ArrayLike, variance: ArrayLike
-) -> NDArray[np.float64]:
-    """The pose covariance [6, 6] after chaining one relative pose: the previous pose's
-    ``covariance`` (in its own body frame, [t, rotation vector]) carried through ``relative``
-    [4, 4] (the adjoint of its inverse) plus the pair's diagonal ``variance`` [6]."""
-    # Body-frame perturbations: Ad(inv(T)) maps the previous frame's to the new frame's.
-    carry = adjoint(np.linalg.inv(np.asarray(relative, dtype=np.float64)))
-    carried = carry @ np.asarray(covariance, dtype=np.float64) @ carry.T
-    return carried + np.diag(np.asarray(variance, dtype=np.float64))
-
-
-def adjoint(T: ArrayLike) -> NDArray[np.float64]:
-    """The 6x6 adjoint of pose ``T`` [4, 4] over [t, rotation vector] perturbations:
-    ``T @ exp(delta) = exp(adjoint(T) @ delta) @ T``."""
-    T = np.asarray(T, dtype=np.float64)
-    R, t = T[:3, :3], T[:3, 3]
-    skew = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
-    out = np.zeros((6, 6))
-    out[:3, :3] = R
-    out[:3, 3:] = skew @ R
-    out[3:, 3:] = R
-    return out
-
-
-def world_covariance(
-    covariance: ArrayLike, T_world_cam: ArrayLike, T_base_cam: ArrayLike | None = None
-) -> NDArray[np.float64]:
-    """The pose covariance as ROS odometry reads it: position and rotation errors of the
-    tracked frame B (``T_world_B = T_world_cam @ inv(T_base_cam)``; None: B is the camera)
-    along the world axes, from the tracker's camera-frame ``covariance`` [6, 6]."""
-    X = np.eye(4) if T_base_cam is None else np.asarray(T_base_cam, dtype=np.float64)
-    in_base = adjoint(X) @ np.asarray(covariance, dtype=np.float64) @ adjoint(X).T
-    T_world_B = np.asarray(T_world_cam, dtype=np.float64) @ np.linalg.inv(X)
-    rotate = np.kron(np.eye(2), T_world_B[:3, :3])
-    return rotate @ in_base @ rotate.T

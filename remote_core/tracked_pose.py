@@ -73,8 +73,8 @@ class TrackedPose:
     """TRACKING only: what the fusion filter made of the pair (prior, weights, variances)."""
     covariance: NDArray[np.float64] | None = None
     """The pose's 6x6 covariance over [t (m), rotation vector (rad)] perturbations in the
-    current camera frame (`remote_core.fusion.accumulate_covariance`); None when no pair variance
-    is known."""
+    current camera frame, the pair errors' correlation included (`remote_core.pose_covariance`);
+    None when no pair variance is known."""
     image_ratio: float = math.nan
     """TRACKING only: the label-free image check's ratio (`remote_core.consistency`; NaN when
     not run)."""

@@ -72,6 +72,7 @@ from remote_core.consistency import (
     image_check_ratio,
     scale_intrinsics,
 )
+from remote_core.covariance_calibration import CovarianceCalibration
 from remote_core.frames import (
     CropSpec,
     FrameCheck,
@@ -83,7 +84,6 @@ from remote_core.frames import (
 from remote_core.fusion import (
     FusedMotion,
     MotionFilter,
-    accumulate_covariance,
     network_variance,
 )
 from remote_core.geometry import vec_to_pose
@@ -92,6 +92,7 @@ from remote_core.keyframes import KeyframeRule
 from remote_core.motion_prior import MotionPrior, motion_to_pose, pose_to_motion
 from remote_core.pair_error import PairError
 from remote_core.perf.inference import prepare_for_inference
+from remote_core.pose_covariance import PoseCovariance
 from remote_core.stamps import (
     PERIOD_JUMP_PERIODS,
     FramePeriodEstimator,
@@ -156,6 +157,10 @@ class Tracker:
         motion_prior: the checkpoint's training motion prior (the filter's anchor); None: zero.
         pair_error: the checkpoint's measured per-pair network error (the least variance the
             filter gives the network, `remote_core.pair_error`); None: none known.
+        covariance_calibration: the checkpoint's calibration of the fused covariance (its
+            variance scale and the pair errors' correlation time,
+            `remote_core.covariance_calibration`); None: the filter's variance, pairs taken as
+            independent. Used with ``fusion`` only (it was fitted on the fused chain).
         intrinsics: K [3, 3] of the native frames, for the image check; None: a 90 degree
             horizontal field of view at the network input (`set_intrinsics` changes it).
         keyframe_motion_px: median image motion (pixels at the network input) from which a
@@ -187,6 +192,7 @@ class Tracker:
         consistency_interval: int = 8,
         motion_prior: MotionPrior | None = None,
         pair_error: PairError | None = None,
+        covariance_calibration: CovarianceCalibration | None = None,
         intrinsics: ArrayLike | None = None,
         keyframe_motion_px: float = 0.0,
         keyframe_max_span: int = 16,
@@ -226,7 +232,14 @@ class Tracker:
         self.fusion = bool(fusion)
         self.image_check = bool(image_check)
         self.consistency_interval = int(consistency_interval)
-        self.motion_filter = MotionFilter(motion_prior, self.frame_stride, pair_error=pair_error)
+        calibration = covariance_calibration if self.fusion else None
+        self.motion_filter = MotionFilter(
+            motion_prior,
+            self.frame_stride,
+            pair_error=pair_error,
+            variance_scale=None if calibration is None else calibration.scale,
+        )
+        self._correlation_frames = 0.0 if calibration is None else calibration.correlation_frames
         self.checks = CheckHistory()
         self._native_K = None if intrinsics is None else np.array(intrinsics, dtype=np.float64)
         self._input_K: dict[tuple[int, int], NDArray[np.float64]] = {}
@@ -273,7 +286,7 @@ class Tracker:
         self._periods.restart()
         self.motion_filter.reset()
         self.checks.clear()
-        self._covariance: NDArray[np.float64] | None = None
+        self._covariance: PoseCovariance | None = None
         self._before_anchor: tuple[_Anchor, NDArray[np.float64]] | None = None
         """The anchor before the current one and the network's relative pose from it to the
         current anchor (for the self-consistency check)."""
@@ -480,8 +493,9 @@ class Tracker:
         else:
             relative, pair_variance = network, variance
         if pair_variance is not None:
-            previous = np.zeros((6, 6)) if self._covariance is None else self._covariance
-            self._covariance = accumulate_covariance(previous, relative, pair_variance)
+            if self._covariance is None:
+                self._covariance = PoseCovariance.start(self._correlation_frames)
+            self._covariance = self._covariance.after_pair(relative, pair_variance, span)
         self._before_anchor = (anchor, network)
         self._pose = self._pose @ relative
         self._chain_length += 1
@@ -537,7 +551,7 @@ class Tracker:
             period = self.frame_period_ns
             span = self.frame_stride if period is None else self.frame_stride + 1
             _motion, spread = self.motion_filter.predict(span)
-            self._covariance = self._covariance + np.diag(spread)
+            self._covariance = self._covariance.after_gap(spread)
         return self._answer(state, frame.stamp_ns, started, detail=detail, reason=reason)
 
     def _reject(self, stamp_ns: int, started: float, reason: str, detail: str) -> TrackedPose:
@@ -584,7 +598,7 @@ class Tracker:
             reason=reason,
             network_relative=network_relative,
             fusion=fusion,
-            covariance=None if self._covariance is None else self._covariance.copy(),
+            covariance=None if self._covariance is None else self._covariance.pose,
             image_ratio=image_ratio,
             image_motion_px=image_motion_px,
             consistency=consistency,

@@ -7,7 +7,8 @@ trained with wherever it runs ("same poses offline and live"):
 1. defaults: the dataclass field defaults (the paper's k = 4, no crop, ...);
 2. the checkpoint: its metadata ``frame_stride``, ``crop``, ``motion_prior`` (written by
    ``remote train``; a ``crop`` of None there means trained on whole frames),
-   ``pair_error`` (``bench/fit_pair_error.py``) and the keyframe rule
+   ``pair_error`` (``bench/fit_pair_error.py``), ``covariance_calibration``
+   (``bench/fit_covariance.py``) and the keyframe rule
    (``keyframe_motion_px``, ``keyframe_max_span``: `remote_core.keyframes`), and the
    network input size of the model's config (``model.config.input_size``, (height, width),
    source ``model``);
@@ -41,6 +42,7 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike
 
+from remote_core.covariance_calibration import CovarianceCalibration
 from remote_core.frames import CropSpec, FrameCheck, parse_crop
 from remote_core.models.remote import PoseNet, at_input_size
 from remote_core.motion_prior import MotionPrior
@@ -61,6 +63,7 @@ CHECKPOINT_KEYS = (
     "crop",
     "motion_prior",
     "pair_error",
+    "covariance_calibration",
     "keyframe_motion_px",
     "keyframe_max_span",
 )
@@ -156,11 +159,14 @@ def _check_interval(value: Any) -> int:
     return interval
 
 
-def _metadata_record(record: type[MotionPrior] | type[PairError]) -> Callable[[Any], Any]:
+_Record = MotionPrior | PairError | CovarianceCalibration
+
+
+def _metadata_record(record: type[_Record]) -> Callable[[Any], Any]:
     """The check of a checkpoint metadata record: None, a ``record`` already, or its metadata
     form (``record.from_metadata``; its error, a ValueError, names the key)."""
 
-    def check(value: Any) -> MotionPrior | PairError | None:
+    def check(value: Any) -> _Record | None:
         if value is None or isinstance(value, record):
             return value
         try:
@@ -191,6 +197,7 @@ _CHECKS = {
     "consistency_interval": _check_interval,
     "motion_prior": _metadata_record(MotionPrior),
     "pair_error": _metadata_record(PairError),
+    "covariance_calibration": _metadata_record(CovarianceCalibration),
 }
 
 
@@ -249,6 +256,10 @@ class TrackerOptions:
     pair_error: PairError | None = None
     """The network's measured per-pair error (checkpoint metadata ``pair_error``): the least
     variance the fusion filter gives the network; None: none known."""
+    covariance_calibration: CovarianceCalibration | None = None
+    """The fused covariance's calibration (checkpoint metadata ``covariance_calibration``: a
+    variance scale and the pair errors' correlation time, `remote_core.covariance_calibration`);
+    None: the filter's variance, pairs independent."""
     sources: Mapping[str, str] = field(default_factory=dict, compare=False, repr=False)
     """Option name -> where its value came from: default, checkpoint, model or override."""
 
@@ -380,6 +391,8 @@ class TrackerOptions:
             return "torch's"
         if name in ("fusion", "image_check"):
             return "on" if value else "off"
+        if name == "covariance_calibration":
+            return "none" if value is None else value.describe()
         if name in ("motion_prior", "pair_error"):
             if value is None:
                 return "none"

@@ -3,13 +3,13 @@
 Pose semantics (docs/node.md, "Outputs"):
 
 - **Covariance.** The tracker's fused pose covariance (``TrackedPose.covariance``: each chained
-  pair's fused variance carried along the chain, `remote_core.fusion`) as position and rotation
-  errors of B along the world axes (`remote_core.fusion.world_covariance`), plus the floor on
-  the diagonal. Where the tracker gives none (no pair variance: fusion off with a network
-  without an uncertainty head), a random walk from parameters: diagonal, ``floor + n *
-  per_pair`` (position m^2 on x y z, orientation rad^2 about x y z), n the pairs chained since
-  the start or reset. The floor keeps the first pose's covariance above 0 (0 reads as
-  certainty to a filter).
+  pair's fused variance carried along the chain with the pair errors' correlation,
+  `remote_core.pose_covariance`) as position and rotation errors of B along the world axes
+  (`remote_core.pose_covariance.world_covariance`), plus the floor on the diagonal. Where the
+  tracker gives none (no pair variance: fusion off with a network without an uncertainty
+  head), a random walk from parameters: diagonal, ``floor + n * per_pair`` (position m^2 on
+  x y z, orientation rad^2 about x y z), n the pairs chained since the start or reset. The
+  floor keeps the first pose's covariance above 0 (0 reads as certainty to a filter).
 - **Twist**, in the tracked frame B (REP-105 odometry: the child frame): from the last pair,
   ``log(inv(T_anchor_B) @ T_B) / dt`` (v m/s, w rad/s), with variance ``(floor + per_pair) /
   dt^2``; when there is no pair (the first pose) it is unknown: zero with
@@ -41,8 +41,8 @@ from msg_bridge.pose import (
 )
 from msg_bridge.stamp import make_header
 from msg_bridge.types import MessageTypes
-from remote_core.fusion import world_covariance
 from remote_core.geometry import quat_log, rot_to_quat
+from remote_core.pose_covariance import world_covariance
 from remote_core.tracked_pose import TrackedPose
 from remote_ros.node_frames import FrameSetup
 from remote_ros.node_params import NodeSettings

@@ -10,11 +10,10 @@ import pytest
 from remote_core.fusion import (
     FusionSettings,
     MotionFilter,
-    accumulate_covariance,
     image_inflation,
     network_variance,
 )
-from remote_core.motion_prior import MotionPrior, motion_to_pose, pose_to_motion
+from remote_core.motion_prior import MotionPrior
 from remote_core.pair_error import PairError
 
 PRIOR = MotionPrior((0.0, 0.0, 6e-4), (0.0, 1e-3, 0.0), (1e-4,) * 3, (1e-3,) * 3, 4, 100)
@@ -193,24 +192,3 @@ def test_bad_input_is_refused_by_name() -> None:
         motion_filter.update(np.zeros(6), np.zeros(6), 4.0)
     with pytest.raises(ValueError, match="velocity_persistence"):
         FusionSettings(velocity_persistence=2.0)
-
-
-def test_covariance_follows_the_chain_like_sampled_poses() -> None:
-    """Monte Carlo: perturb each pair with its variance, chain, and compare the spread of the
-    end pose (as a body-frame perturbation) with the accumulated covariance."""
-    rng = np.random.default_rng(3)
-    pairs = [np.array([0.01, 0.0, 0.02, 0.0, 0.1, 0.05]) for _ in range(4)]
-    variance = np.array([1e-6, 4e-6, 1e-6, 1e-4, 4e-4, 1e-4])
-    covariance = np.zeros((6, 6))
-    nominal = np.eye(4)
-    for motion in pairs:
-        relative = motion_to_pose(motion)
-        covariance = accumulate_covariance(covariance, relative, variance)
-        nominal = nominal @ relative
-    count = 3000
-    pose = np.broadcast_to(np.eye(4), (count, 4, 4))
-    for motion in pairs:
-        noise = rng.normal(0.0, np.sqrt(variance), (count, 6))
-        pose = pose @ motion_to_pose(motion) @ motion_to_pose(noise)
-    sampled = np.cov(pose_to_motion(np.linalg.inv(nominal) @ pose).T)
-    np.testing.assert_allclose(np.diag(sampled), np.diag(covariance), rtol=0.15)

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from remote_core.fusion import MotionFilter, adjoint, world_covariance
+from remote_core.fusion import MotionFilter
 from remote_core.motion_prior import motion_to_pose, pose_to_motion
+from remote_core.pose_covariance import adjoint, world_covariance
 from remote_core.tracked_pose import TrackedPose, TrackState
 from remote_ros.node_diagnostics import NodeStats
 

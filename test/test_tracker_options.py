@@ -52,6 +52,7 @@ def test_merge_order_defaults_then_checkpoint_then_overrides(model) -> None:
         "threads": "default", "dark_level": "default", "bright_level": "default",
         "min_contrast": "default", "fusion": "default", "image_check": "default",
         "consistency_interval": "default", "motion_prior": "default", "pair_error": "default",
+        "covariance_calibration": "default",
     }  # fmt: skip
     line = options.describe()
     for part in (
@@ -91,6 +92,11 @@ def test_merge_order_defaults_then_checkpoint_then_overrides(model) -> None:
             "PairError.rms: expected 6 positive numbers",
         ),
         ({"pair_error": {"stride": 4}}, {}, r"metadata pair_error: .*lacks \['rms', 'pairs'\]"),
+        (
+            {"covariance_calibration": {"scale": [1] * 6, "pairs": 3, "sequences": 1}},
+            {},
+            r"metadata covariance_calibration: .*lacks \['correlation_frames'\]",
+        ),
     ],
 )
 def test_bad_values_name_the_option_and_its_source(metadata, overrides, message) -> None:
@@ -111,6 +117,21 @@ def test_checkpoint_metadata_reaches_the_tracker(model, tmp_path) -> None:
     assert loaded.options.sources["pair_error"] == "checkpoint"
     floor = loaded.tracker.motion_filter.pair_error
     assert floor is not None and floor.to_metadata()["rms"] == error["rms"]
+    calibration = {
+        "scale": [0.5, 0.5, 2.0, 2.0, 2.0, 0.5],
+        "correlation_frames": [4.0, 8.0, 40.0, 500.0, 40.0, 40.0],
+        "pairs": 900,
+        "sequences": 96,
+    }
+    calibrated = save_checkpoint(
+        tmp_path / "k.pt", model, {"frame_stride": 2, "covariance_calibration": calibration}
+    )
+    loaded = load_tracker(calibrated, precision="fp32")
+    assert loaded.options.sources["covariance_calibration"] == "checkpoint"
+    assert loaded.tracker.motion_filter.variance_scale == tuple(calibration["scale"])
+    assert "scale 0.5-2, tau 4-500 frames, 900 pairs" in loaded.options.describe()
+    raw = load_tracker(calibrated, precision="fp32", fusion=False)
+    assert raw.tracker.motion_filter.variance_scale is None  # fitted on the fused chain
     bad = save_checkpoint(tmp_path / "bad.pt", model, {"crop": [0, 0, 8]})
     with pytest.raises(ValueError, match=f"checkpoint {bad} metadata crop"):
         load_tracker(bad)
