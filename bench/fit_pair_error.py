@@ -24,10 +24,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +32,7 @@ import numpy as np
 import torch
 
 from remote_core.geometry import relative_pose
+from remote_core.metrics import write_metrics_json
 from remote_core.models.checkpoint import load_checkpoint, save_checkpoint
 from remote_core.motion_prior import pose_to_motion
 from remote_core.pair_error import METADATA_KEY, PairError, fit_pair_error, fit_span_errors
@@ -122,14 +120,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _write_json(path: Path, entry: dict) -> None:
-    """Write ``entry`` to ``path`` atomically (a failed run leaves no partial file)."""
-    handle, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(handle, "w") as out:
-        json.dump({METADATA_KEY: entry}, out, indent=1)
-    os.replace(tmp, path)
-
-
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     target = Path(args.target)
@@ -147,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     error = measure(args.source, args.seeds, args.frames, rule, args.rule_frames)
     entry = error.to_metadata()
     if target.suffix == ".json":
-        _write_json(target, entry)
+        write_metrics_json(target, {METADATA_KEY: entry})
     else:
         model, metadata = load_checkpoint(args.source)
         save_checkpoint(target, model, {**metadata, METADATA_KEY: entry}, half=True)

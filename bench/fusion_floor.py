@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -127,21 +128,40 @@ def floor_case(
     return out
 
 
-def calibration(checkpoint: str, frames: int, seeds: list[int], **options: Any) -> int:
-    """Print the normalised-error variances of the fused pairs per seed and their mean
-    (``options``: more tracker options, as `floor_case`)."""
+def calibration_of_seed(checkpoint: str, frames: int, seed: int, options: dict[str, Any]):
+    """The fused run's ``covariance`` report (`remote_core.covariance_report`) on the good case
+    at ``seed``."""
+    torch.set_num_threads(1)
+    return floor_case(checkpoint, case_sequence("good", frames, seed), **options)["report"][
+        "covariance"
+    ]
+
+
+def calibration(
+    checkpoint: str, frames: int, seeds: list[int], workers: int = 1, **options: Any
+) -> int:
+    """Print the mean squares of the fused pairs' and poses' normalised errors per seed and
+    over all pairs and poses (``options``: more tracker options, as `floor_case`)."""
     names = ("tx", "ty", "tz", "rx", "ry", "rz")
-    rows = []
-    print("| seed | pairs | " + " | ".join(names) + " |\n|" + " --- |" * 8)
-    for seed in seeds:
-        result = floor_case(checkpoint, case_sequence("good", frames, seed), **options)
-        covariance = result["report"]["covariance"]
-        values = [covariance["normalised_error_variance"][k] for k in names]
-        rows.append(values)
-        cells = " | ".join(f"{v:.2f}" for v in values)
-        print(f"| {seed} | {covariance['pairs']} | {cells} |")
-    mean = np.mean(rows, axis=0)
-    print("| mean | | " + " | ".join(f"{v:.2f}" for v in mean) + f" |\noverall {mean.mean():.2f}")
+    with ProcessPoolExecutor(max(workers, 1)) as pool:
+        runs = [pool.submit(calibration_of_seed, checkpoint, frames, s, options) for s in seeds]
+        reports = [run.result() for run in runs]
+    print("| seed | level | n | " + " | ".join(names) + " |\n|" + " --- |" * 9)
+    totals = {"pairs": np.zeros(6), "poses": np.zeros(6)}
+    counts = {"pairs": 0, "poses": 0}
+    for seed, report in zip(seeds, reports, strict=True):
+        for level, key in (("pairs", "normalised_error_variance"),
+                           ("poses", "pose_normalised_error_variance")):  # fmt: skip
+            values = np.array([report[key][k] for k in names])
+            totals[level] += report[level] * values
+            counts[level] += report[level]
+            cells = " | ".join(f"{v:.2f}" for v in values)
+            print(f"| {seed} | {level} | {report[level]} | {cells} |")
+    for level in ("pairs", "poses"):
+        mean = totals[level] / counts[level]
+        cells = " | ".join(f"{v:.2f}" for v in mean)
+        geometric = float(np.exp(np.mean(np.log(mean))))
+        print(f"| all | {level} | {counts[level]} | {cells} | (geometric mean {geometric:.2f})")
     return 0
 
 
@@ -156,14 +176,18 @@ def main(argv: list[str] | None = None) -> int:
         type=int,
         metavar="SEED",
         help="instead: the fused covariance's calibration on the good case at these seeds "
-        "(mean square of error / predicted std per component, per seed and over them)",
+        "(mean square of error / published std per component, per pair and per chained pose, "
+        "per seed and over them)",
+    )
+    parser.add_argument(
+        "--workers", type=int, default=1, help="with --calibration: processes, one thread each"
     )
     add_keyframe_arguments(parser)
     args = parser.parse_args(argv)
     rule = keyframe_overrides(args)
     torch.set_num_threads(1)
     if args.calibration:
-        return calibration(args.checkpoint, args.frames, args.calibration, **rule)
+        return calibration(args.checkpoint, args.frames, args.calibration, args.workers, **rule)
     print("| case | run | ATE mm | RTE mm | ROT deg |\n| --- | --- | --- | --- | --- |")
     for case in args.cases:
         seq = case_sequence(case, args.frames)

@@ -11,10 +11,11 @@ when all its data are ``sim:`` specs (their intrinsics follow from the spec alon
 when it was trained before `remote train` recorded that, and ``flow_provenance`` (the flow
 network's own data seeds, epoch and EPE) from its ``flow_weights`` file when that is here and
 the run did not record it, and ``pair_error`` (the network's measured per-pair error, the
-fusion filter's floor) from ``--pair-error FILE`` (bench/fit_pair_error.py's JSON), and the
-keyframe rule it is tracked with from ``--keyframe-motion-px PX --keyframe-max-span K``
-(`remote_core.keyframes`). Weights are stored as float16 (restored to float32 on load), which
-halves the file.
+fusion filter's floor) from ``--pair-error FILE`` (bench/fit_pair_error.py's JSON), and
+``covariance_calibration`` (the fused covariance's variance scale and correlation time) from
+``--covariance-calibration FILE`` (bench/fit_covariance.py's JSON), and the keyframe rule it is
+tracked with from ``--keyframe-motion-px PX --keyframe-max-span K`` (`remote_core.keyframes`).
+Weights are stored as float16 (restored to float32 on load), which halves the file.
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ import json
 import sys
 from pathlib import Path
 
+from remote_core.covariance_calibration import METADATA_KEY as CALIBRATION_KEY
+from remote_core.covariance_calibration import CovarianceCalibration
 from remote_core.keyframes import KeyframeRule
 from remote_core.models.checkpoint import load_checkpoint, save_checkpoint
 from remote_core.pair_error import METADATA_KEY as PAIR_ERROR_KEY
@@ -58,6 +61,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--pair-error",
         metavar="JSON",
         help="bench/fit_pair_error.py's JSON: stored as metadata['pair_error']",
+    )
+    parser.add_argument(
+        "--covariance-calibration",
+        metavar="JSON",
+        help="bench/fit_covariance.py's JSON: stored as metadata['covariance_calibration']",
     )
     parser.add_argument(
         "--keyframe-motion-px",
@@ -102,6 +110,10 @@ def main(argv: list[str] | None = None) -> int:
         with open(args.pair_error) as handle:
             entry = json.load(handle).get(PAIR_ERROR_KEY)
         metadata[PAIR_ERROR_KEY] = PairError.from_metadata(entry).to_metadata()
+    if args.covariance_calibration:
+        with open(args.covariance_calibration) as handle:
+            entry = json.load(handle).get(CALIBRATION_KEY)
+        metadata[CALIBRATION_KEY] = CovarianceCalibration.from_metadata(entry).to_metadata()
     if args.keyframe_motion_px is not None:
         rule = KeyframeRule(
             metadata.get("frame_stride", 4), args.keyframe_motion_px, args.keyframe_max_span or 16

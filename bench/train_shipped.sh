@@ -16,6 +16,7 @@
 #   colon          fine-tuning with plain (not randomised) colon sequences -> runs/colon
 #   calibrate      output scales again                                    -> runs/colon/calibrated.pt
 #   pair-error     the network's per-pair error on held-out nasal seeds   -> runs/colon/pair_error.json
+#   covariance     the fused covariance's calibration on held-out nasal seeds -> runs/colon/covariance.json
 #   ship           the shipped file                                  -> remote_ros/data/remote_sim.pt
 # Wall times on the 2-core development machine are in docs/results.md.
 set -euo pipefail
@@ -27,7 +28,7 @@ if [[ ${1:-} == --dry-run ]]; then
 else
     source install/setup.bash
 fi
-all_steps="flow warm pose more more-calibrate more-ship colon calibrate pair-error ship"
+all_steps="flow warm pose more more-calibrate more-ship colon calibrate pair-error covariance ship"
 steps=${*:-$all_steps}
 # The file the warm step starts from: remote_ros/data/remote_sim.pt as shipped at this commit
 # (the `remote` config at 64 x 64, "plane" attention, 29 epochs).
@@ -124,9 +125,16 @@ for step in $steps; do
             --seeds $(seq 7966 7989) --frames 60 \
             --keyframe-motion-px 1.5 --keyframe-max-span 16 --rule-frames 120
         ;;
+    covariance)
+        # Fitted on the chain as it ships: the pair error above, the keyframe rule below.
+        run python bench/fit_covariance.py runs/colon/calibrated.pt runs/colon/covariance.json \
+            --pair-error runs/colon/pair_error.json --keyframe-motion-px 1.5 \
+            --keyframe-max-span 16 --frames 120 --workers 2
+        ;;
     ship)
         run python bench/ship_checkpoint.py runs/colon/calibrated.pt remote_ros/data/remote_sim.pt \
             --note "$NOTE" --pair-error runs/colon/pair_error.json \
+            --covariance-calibration runs/colon/covariance.json \
             --keyframe-motion-px 1.5 --keyframe-max-span 16
         ;;
     *)

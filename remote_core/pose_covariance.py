@@ -2,10 +2,9 @@
 
 Each pair's fused motion has a variance (`remote_core.fusion`), but its errors are not
 independent from pair to pair: the filter's velocity carries its error into the next pairs, and
-the network errs alike on pairs of one scene. On the simulator (docs/results.md) the normalised
-pair errors of one sequence correlate 0.7-0.9 from one pair to the next and about 0.1-0.2
-eight pairs apart; summed as if independent, the chained pose's variance came out 2-19x too
-small on held-out seeds. So the pair error is modelled as its standard deviation times a
+the network errs alike on pairs of one scene. Summed as if independent, the chained pose's
+variance came out up to 10x too small on held-out simulator seeds (docs/results.md, "The fused
+covariance, calibrated"). So the pair error is modelled as its standard deviation times a
 unit-variance error ``b`` that decays over ``correlation_frames`` frame periods (a first-order
 autoregression: ``b_t = phi b_{t-1} + sqrt(1 - phi^2) eps_t``, ``phi = exp(-span / tau)``
 for a pair of ``span`` frame periods; one ``tau`` per component), and the covariance is

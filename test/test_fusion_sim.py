@@ -14,6 +14,7 @@ import pytest
 import torch
 
 from remote_core.consistency import flow_explanation_ratio
+from remote_core.covariance_calibration import CovarianceCalibration
 from remote_core.evaluate import prior_report, track_sequence
 from remote_core.geometry import relative_pose
 from remote_core.motion_prior import motion_to_pose, pose_to_motion
@@ -104,30 +105,47 @@ def test_the_image_check_on_the_simulators_exact_flow() -> None:
     assert flow_explanation_ratio(flow, motion_to_pose(wrong), sim.K, valid) > 0.3
 
 
-def _has_variance_floor() -> bool:
-    from remote_core.models.checkpoint import read_checkpoint
+UNCALIBRATED = CovarianceCalibration((1.0,) * 6, (0.0,) * 6, 1, 1, "none")
+"""Scale 1, pairs independent: the filter's own variance summed along the chain."""
 
-    stored = read_checkpoint(default_checkpoint())
-    head = bool(stored["config"].get("uncertainty_head", False))
-    return head or stored.get("metadata", {}).get("pair_error") is not None
+
+def _covariance_figures(seeds: range, **options) -> tuple[np.ndarray, np.ndarray]:
+    """The mean squares [6] of error / published std over the pairs and over the poses of the
+    good case at ``seeds`` (120 frames, lens distortion), as a user runs the shipped file."""
+    pairs, poses = np.zeros(6), np.zeros(6)
+    pair_count = pose_count = 0
+    for seed in seeds:
+        seq = _sequence("good", seed=seed, frames=120, lens_distortion=True)
+        report = prior_report(_run(seq, fusion=True, keyframe_motion_px=None, **options), seq)
+        covariance = report["covariance"]
+        pairs += covariance["pairs"] * np.array(
+            list(covariance["normalised_error_variance"].values())
+        )
+        poses += covariance["poses"] * np.array(
+            list(covariance["pose_normalised_error_variance"].values())
+        )
+        pair_count += covariance["pairs"]
+        pose_count += covariance["poses"]
+    return pairs / pair_count, poses / pose_count
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(1800)
-@pytest.mark.skipif(
-    not _has_variance_floor(),
-    reason="the shipped checkpoint has neither an uncertainty head nor a pair_error "
-    "(bench/fit_pair_error.py)",
-)
 def test_the_fused_covariance_is_calibrated_on_held_out_seeds() -> None:
-    """docs/results.md has the figure: over six held-out seeds (not the pair error's), the
-    variance of error / predicted std is within a factor of 3 of 1 overall and of 5 on every
-    component. (Without the pair error: overall 6.5, tz 18.6.)"""
-    per_seed = []
-    for seed in range(7960, 7966):
-        seq = _sequence("good", seed=seed, frames=60, lens_distortion=True)
-        report = prior_report(_run(seq, fusion=True), seq)
-        per_seed.append(list(report["covariance"]["normalised_error_variance"].values()))
-    per_component = np.mean(per_seed, axis=0)
-    assert 1 / 3 <= float(np.mean(per_component)) <= 3.0, per_component
-    assert np.all((per_component >= 0.2) & (per_component <= 5.0)), per_component
+    """docs/results.md has the figures: over six held-out seeds (7960-7965, in neither the pair
+    error's nor the calibration's fit) the mean square of error / published std is within
+    [1/3, 3] per component and [0.5, 2] in geometric mean, per pair and per chained pose; the
+    same chain without the calibration (the filter's variance, pairs independent) has the poses
+    too narrow by 2x or more in geometric mean."""
+    from remote_core.models.checkpoint import read_checkpoint
+
+    metadata = read_checkpoint(default_checkpoint())["metadata"]
+    assert metadata.get("covariance_calibration") is not None, "bench/fit_covariance.py"
+    pairs, poses = _covariance_figures(range(7960, 7966))
+    _raw_pairs, raw_poses = _covariance_figures(
+        range(7960, 7966), covariance_calibration=UNCALIBRATED
+    )
+    for figure in (pairs, poses):
+        assert np.all((figure >= 1 / 3) & (figure <= 3.0)), (pairs, poses)
+        assert 0.5 <= float(np.exp(np.mean(np.log(figure)))) <= 2.0, (pairs, poses)
+    assert float(np.exp(np.mean(np.log(raw_poses)))) >= 2.0, raw_poses

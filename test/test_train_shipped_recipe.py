@@ -55,7 +55,9 @@ def _parsed(argv: list[str]):
         return tool, args, reads, [out / "best.pt", out / "last.pt"]
     if argv[0] == "python":
         args = _bench_parser(argv[1]).parse_args(argv[2:])
-        reads = [Path(p) for p in (args.source, getattr(args, "pair_error", None)) if p]
+        inputs = (args.source, getattr(args, "pair_error", None))
+        inputs += (getattr(args, "covariance_calibration", None),)
+        reads = [Path(p) for p in inputs if p]
         return argv[1], args, reads, [Path(args.target)]
     if argv[0] == "git" and argv[1] == "show":
         assert argv[3] == ">" and len(argv) == 5, argv
@@ -126,6 +128,16 @@ def test_the_commands_give_the_shipped_files_recorded_recipe(commands) -> None:
         ship.keyframe_motion_px,
         ship.keyframe_max_span,
     )
+    (covariance,) = [args for tool, args, *_ in commands if tool == "bench/fit_covariance.py"]
+    assert (covariance.keyframe_motion_px, covariance.keyframe_max_span) == (
+        ship.keyframe_motion_px,
+        ship.keyframe_max_span,
+    )
+    assert covariance.pair_error == ship.pair_error
+    assert ship.covariance_calibration == covariance.target
+    source = metadata["covariance_calibration"]["source"]
+    specs = " ".join(f"sim:{s}:{covariance.frames}:nasal:160x160:random" for s in covariance.seeds)
+    assert source.endswith(f"pair error {covariance.pair_error}: {specs}"), source
     assert trains[0].flow_weights == stages[2]["flow_weights"]
 
 
