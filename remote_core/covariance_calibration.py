@@ -122,6 +122,13 @@ class CovarianceCalibration:
         )
 
 
+def describe_calibration(calibration: CovarianceCalibration | None) -> str:
+    """`CovarianceCalibration.describe`, or what None means."""
+    if calibration is None:
+        return "none (the filter's variance, pairs independent)"
+    return calibration.describe()
+
+
 @dataclass(frozen=True)
 class CalibrationPair:
     """One chained pair of a labelled sequence, as the tracker published it."""

@@ -372,4 +372,16 @@ def format_prior_lines(report: dict[str, Any], unit_scale: float, unit: str) -> 
         if ratio is not None
     )
     lines.append(f"  ratio to the better prior: {ratios}")
+    covariance = report["covariance"]
+    for level, key in (("pairs", "normalised_error_variance"),
+                       ("poses", "pose_normalised_error_variance")):  # fmt: skip
+        if covariance[key] is not None:
+            values = " ".join(
+                f"{name} {v:.2f}" if v is not None else f"{name} -"
+                for name, v in covariance[key].items()
+            )
+            lines.append(
+                f"  covariance, {covariance[level]} {level}: mean square of error / std "
+                f"(1: calibrated) {values}"
+            )
     return "\n".join(lines)

@@ -55,11 +55,11 @@ def persistence(span: float, correlation_frames: ArrayLike) -> NDArray[np.float6
     """``phi`` [6]: how much of a pair's normalised error carries to a pair ``span`` frame
     periods later, per component (``correlation_frames`` [6] or one for all; 0: none)."""
     tau = np.broadcast_to(np.asarray(correlation_frames, dtype=np.float64), (6,))
-    with np.errstate(divide="ignore"):
-        return np.where(tau > 0, np.exp(-max(float(span), 0.0) / np.where(tau > 0, tau, 1.0)), 0.0)
+    decay = np.exp(-max(float(span), 0.0) / np.where(tau > 0, tau, 1.0))
+    return np.where(tau > 0, decay, 0.0)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class PoseCovariance:
     """The joint covariance [12, 12] of the chained pose's perturbation and the persisting pair
     error (module docstring); immutable: each step returns a new one."""

@@ -233,6 +233,8 @@ class Tracker:
         self.image_check = bool(image_check)
         self.consistency_interval = int(consistency_interval)
         calibration = covariance_calibration if self.fusion else None
+        self.covariance_calibration = calibration
+        """The calibration the published covariance carries (None: the filter's own)."""
         self.motion_filter = MotionFilter(
             motion_prior,
             self.frame_stride,

@@ -42,7 +42,7 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike
 
-from remote_core.covariance_calibration import CovarianceCalibration
+from remote_core.covariance_calibration import CovarianceCalibration, describe_calibration
 from remote_core.frames import CropSpec, FrameCheck, parse_crop
 from remote_core.models.remote import PoseNet, at_input_size
 from remote_core.motion_prior import MotionPrior
@@ -392,7 +392,7 @@ class TrackerOptions:
         if name in ("fusion", "image_check"):
             return "on" if value else "off"
         if name == "covariance_calibration":
-            return "none" if value is None else value.describe()
+            return describe_calibration(value)
         if name in ("motion_prior", "pair_error"):
             if value is None:
                 return "none"

@@ -31,6 +31,7 @@ from msg_bridge.camera_info import CameraInfoError
 from msg_bridge.pose import pose_to_matrix
 from msg_bridge.stamp import make_header
 from msg_bridge.types import rclpy_types
+from remote_core.covariance_calibration import describe_calibration
 from remote_core.keyframes import describe_rule
 from remote_core.pipeline import PairsInFlight
 from remote_core.tracked_pose import check_pose
@@ -365,6 +366,9 @@ class TrackerNode(LifecycleNode):
                 "frame_period_s": "" if period is None else f"{period * 1e-9:.6f}",
                 "frame_stride": str(self._tracker.frame_stride),
                 "keyframe_rule": describe_rule(self._tracker.keyframe_rule),
+                "covariance_calibration": describe_calibration(
+                    self._tracker.covariance_calibration
+                ),
                 "checkpoint": str(self._checkpoint),
                 "initial_pose": pose_text(frames.tracked_pose(loop.start_camera_pose())),
                 "world_frame": frames.world,

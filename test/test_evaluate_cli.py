@@ -115,6 +115,12 @@ def test_evaluate_writes_metrics_tum_plots_and_a_readable_result_bag(bag, checkp
     travelled = np.linalg.norm(gt[:, :3, 3] - gt[0, :3, 3], axis=1).mean()
     assert run["no_motion"]["ATE"]["mean"] == pytest.approx(travelled, rel=1e-6)
     assert "ratio to no motion" in done.stdout
+    covariance = metrics["covariance"]  # the fused chain's, per pair and per chained pose
+    assert covariance["pairs"] == 4 and covariance["poses"] == 4
+    poses = covariance["pose_normalised_error_variance"]
+    assert list(poses) == ["tx", "ty", "tz", "rx", "ry", "rz"]
+    assert all(v is not None and v > 0 for v in poses.values()), poses
+    assert "covariance, 4 poses: mean square of error / std" in done.stdout
 
     for name in ("trajectory_3d.png", "trajectory_views.png", "errors.png"):
         image = cv2.imread(str(out / name))

@@ -394,3 +394,5 @@ def test_the_node_pairs_frames_by_its_keyframe_rule_parameters(checkpoint: Path)
         values["keyframe_rule"]
         == "keyframes at 1000 px of image motion, frames 2 to 5 after the last"
     )
+    # The test checkpoint has no covariance calibration: /diagnostics says what that means.
+    assert values["covariance_calibration"] == "none (the filter's variance, pairs independent)"
