@@ -55,9 +55,12 @@ DEFAULT_SEEDS = (*range(7966, 7990), *range(8200, 8224), *range(8400, 8448))
 DEFAULT_HELD_OUT = (*range(7960, 7966), *range(7990, 7996), *range(8300, 8336))
 
 
-def track_seed(checkpoint: str, seed: int, frames: int, options: dict[str, Any]):
+def track_seed(
+    checkpoint: str, seed: int, frames: int, options: dict[str, Any]
+) -> list[CalibrationPair]:
     """The tracked pairs (`CalibrationPair`) of ``checkpoint`` on the randomised nasal ``seed``
     with the tracker ``options``."""
+    # A sibling script: importable when this one runs, not when a test loads its parser alone.
     from fusion_floor import case_sequence
 
     torch.set_num_threads(1)

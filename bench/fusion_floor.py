@@ -128,7 +128,9 @@ def floor_case(
     return out
 
 
-def calibration_of_seed(checkpoint: str, frames: int, seed: int, options: dict[str, Any]):
+def calibration_of_seed(
+    checkpoint: str, frames: int, seed: int, options: dict[str, Any]
+) -> dict[str, Any]:
     """The fused run's ``covariance`` report (`remote_core.covariance_report`) on the good case
     at ``seed``."""
     torch.set_num_threads(1)
