@@ -182,7 +182,7 @@ def _replayed(
     for sequence in sequences:
         joint = np.broadcast_to(start, (len(taus), 12, 12))
         for pair in sequence:
-            phi = np.stack([persistence(pair.span, tau) for tau in taus])
+            phi = persistence(pair.span, taus)
             joint = carry_joint(joint, pair.relative, pair.variance * scale, phi)
             total += np.square(pair.pose_error) / np.diagonal(joint, axis1=1, axis2=2)[:, :6]
             count += 1

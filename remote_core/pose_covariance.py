@@ -52,9 +52,10 @@ def _rigid_inverse(T: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def persistence(span: float, correlation_frames: ArrayLike) -> NDArray[np.float64]:
-    """``phi`` [6]: how much of a pair's normalised error carries to a pair ``span`` frame
-    periods later, per component (``correlation_frames`` [6] or one for all; 0: none)."""
-    tau = np.broadcast_to(np.asarray(correlation_frames, dtype=np.float64), (6,))
+    """``phi`` [..., 6]: how much of a pair's normalised error carries to a pair ``span`` frame
+    periods later, per component (``correlation_frames`` [..., 6], or one for all; 0: none)."""
+    tau = np.asarray(correlation_frames, dtype=np.float64)
+    tau = np.broadcast_to(tau, (6,)) if tau.ndim == 0 else tau
     decay = np.exp(-max(float(span), 0.0) / np.where(tau > 0, tau, 1.0))
     return np.where(tau > 0, decay, 0.0)
 
@@ -134,9 +135,12 @@ def carry_joint(
     return out
 
 
+_IDENTITY = np.eye(6)
+
+
 def _diagonal(values: NDArray[np.float64]) -> NDArray[np.float64]:
     """Diagonal matrices [..., 6, 6] of ``values`` [..., 6]."""
-    return values[..., :, None] * np.eye(values.shape[-1])
+    return values[..., :, None] * _IDENTITY
 
 
 def world_covariance(
