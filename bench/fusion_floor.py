@@ -35,8 +35,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from remote_core.covariance_report import covariance_report
 from remote_core.evaluate import prior_report, track_sequence
 from remote_core.geometry import make_pose, quat_exp, quat_to_rot, rot_to_quat, vec_to_pose
+from remote_core.pair_error import COMPONENTS
 from remote_core.sim import SimConfig, randomised_config, scenes, simulate
 from remote_core.tracker import Tracker
 from remote_core.tracker_options import load_tracker
@@ -131,12 +133,13 @@ def floor_case(
 def calibration_of_seed(
     checkpoint: str, frames: int, seed: int, options: dict[str, Any]
 ) -> dict[str, Any]:
-    """The fused run's ``covariance`` report (`remote_core.covariance_report`) on the good case
-    at ``seed``."""
+    """The fused run's covariance report (`remote_core.covariance_report`) on the good case at
+    ``seed``."""
     torch.set_num_threads(1)
-    return floor_case(checkpoint, case_sequence("good", frames, seed), **options)["report"][
-        "covariance"
-    ]
+    seq = case_sequence("good", frames, seed)
+    loaded = load_tracker(checkpoint, threads=1, precision="fp32", **options)
+    loaded.tracker.set_intrinsics(seq.K)
+    return covariance_report(track_sequence(loaded.tracker, seq), seq)
 
 
 def calibration(
@@ -144,7 +147,7 @@ def calibration(
 ) -> int:
     """Print the mean squares of the fused pairs' and poses' normalised errors per seed and
     over all pairs and poses (``options``: more tracker options, as `floor_case`)."""
-    names = ("tx", "ty", "tz", "rx", "ry", "rz")
+    names = COMPONENTS
     with ProcessPoolExecutor(max(workers, 1)) as pool:
         runs = [pool.submit(calibration_of_seed, checkpoint, frames, s, options) for s in seeds]
         reports = [run.result() for run in runs]

@@ -30,6 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from remote_core.geometry import invert_pose
+
 
 def adjoint(T: ArrayLike) -> NDArray[np.float64]:
     """The 6x6 adjoint of pose ``T`` [4, 4] over [t, rotation vector] perturbations:
@@ -41,13 +43,6 @@ def adjoint(T: ArrayLike) -> NDArray[np.float64]:
     out[:3, :3] = R
     out[:3, 3:] = skew @ R
     out[3:, 3:] = R
-    return out
-
-
-def _rigid_inverse(T: NDArray[np.float64]) -> NDArray[np.float64]:
-    out = np.eye(4)
-    out[:3, :3] = T[:3, :3].T
-    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
     return out
 
 
@@ -111,7 +106,7 @@ def carry_joint(
     std = np.sqrt(np.asarray(variance, dtype=np.float64))
     fresh = 1.0 - phi * phi
     kept = phi * std
-    carry = adjoint(_rigid_inverse(np.asarray(relative, dtype=np.float64)))
+    carry = adjoint(invert_pose(relative))
     P, C, B = joint[..., :6, :6], joint[..., :6, 6:], joint[..., 6:, 6:]
     # The block form of F J F^T + G (1 - Phi^2) G^T, D = diag(std), Phi = diag(phi).
     carried = carry @ C

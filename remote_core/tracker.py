@@ -241,7 +241,6 @@ class Tracker:
             pair_error=pair_error,
             variance_scale=None if calibration is None else calibration.scale,
         )
-        self._correlation_frames = 0.0 if calibration is None else calibration.correlation_frames
         self.checks = CheckHistory()
         self._native_K = None if intrinsics is None else np.array(intrinsics, dtype=np.float64)
         self._input_K: dict[tuple[int, int], NDArray[np.float64]] = {}
@@ -496,7 +495,9 @@ class Tracker:
             relative, pair_variance = network, variance
         if pair_variance is not None:
             if self._covariance is None:
-                self._covariance = PoseCovariance.start(self._correlation_frames)
+                calibration = self.covariance_calibration
+                tau = 0.0 if calibration is None else calibration.correlation_frames
+                self._covariance = PoseCovariance.start(tau)
             self._covariance = self._covariance.after_pair(relative, pair_variance, span)
         self._before_anchor = (anchor, network)
         self._pose = self._pose @ relative
