@@ -248,16 +248,25 @@ class BagPlayer(Node):
         stop: threading.Event,
         sent: Counter[str],
     ) -> bool:
-        """One pass over the bag from ``start_ns``; False when ``stop`` cut it short."""
+        """One pass over the bag from ``start_ns``; False when ``stop`` cut it short.
+
+        The schedule starts when the reader hands over the first message (bag time
+        ``start_ns`` is then), so the time the reader takes to open its first chunk never
+        sends the first messages out in a burst. From there it is absolute: a stall sends the
+        messages due meanwhile at once and the later ones keep their times.
+        """
         rate = self._options.rate
         self._publish_static_before(reader, start_ns, sent)
-        wall_start_ns = time.monotonic_ns()
+        wall_start_ns: int | None = None
 
         def bag_time_at(wall_ns: int) -> int:
+            assert wall_start_ns is not None  # called only once the schedule has started
             return start_ns + round((wall_ns - wall_start_ns) * rate)
 
         try:
             for conn, stamp_ns, data in read_messages(reader, connections, start=start_ns):
+                if wall_start_ns is None:
+                    wall_start_ns = time.monotonic_ns()
                 if self._options.acked:
                     if stop.is_set():
                         return False

@@ -223,6 +223,45 @@ def test_the_player_publishes_at_recorded_time_over_rate_and_a_stall_does_not_sh
     assert expected[-1] == due_ns[-1]  # and the schedule caught up
 
 
+def test_the_schedule_starts_when_the_reader_hands_over_the_first_message(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A reader that takes 0.3 s to open its first chunk (a busy machine, a cold cache) delays
+    the whole schedule: the first message goes at once and the rest keep the recorded spacing
+    over the rate, instead of the first ones bursting out to catch up (the DDS test's slope
+    fell to 0.36 that way under load)."""
+    import rclpy
+
+    slow_open_ns = 3 * S // 10
+    bag = write_bag(tmp_path / "bag", [("/a", POSE, BAG_START_NS + i * S // 10, pose_msg(i))
+                                       for i in range(20)])  # fmt: skip
+    clock = _FakeClock()
+    monkeypatch.setattr(bag_player, "time", clock)
+    real_read = bag_player.read_messages
+
+    def slow_first_chunk(*args, **kwargs):
+        clock.now_ns += slow_open_ns
+        yield from real_read(*args, **kwargs)
+
+    monkeypatch.setattr(bag_player, "read_messages", slow_first_chunk)
+    rclpy.init()
+    try:
+        with closing(open_bag(bag)) as reader:
+            topics, _ = bag_player.select_topics(reader, ["/a"])
+            options = bag_player.PlayOptions(rate=2.0, start_offset_s=0.5, qos="reliable")
+            player = bag_player.BagPlayer(topics, options)
+            timed = _TimedPublisher(player._topic_publishers["/a"], clock, -1, 0)
+            player._topic_publishers["/a"] = timed
+            began_ns = clock.now_ns
+            sent = player.play(reader, clock)
+            player.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    assert sent == {"/a": 15}
+    expected = [began_ns + slow_open_ns + (i * S // 10 - S // 2) // 2 for i in range(5, 20)]
+    assert np.abs(np.array(timed.times_ns) - expected).max() <= 1000, (timed.times_ns, expected)
+
+
 def test_acked_mode_never_waits_for_the_clock(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
