@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from remote_core.models.checkpoint import load_checkpoint
+from remote_core.train.provenance import sim_seeds
 from remote_ros.cli import build_parser
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -35,12 +36,20 @@ def _dry_run(*steps: str) -> list[list[str]]:
     return [shlex.split(line) for line in done.stdout.splitlines() if line.strip()]
 
 
-def _bench_parser(script: str):
+def _bench_module(script: str):
     spec = importlib.util.spec_from_file_location(Path(script).stem, ROOT / script)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    return module.build_parser()
+    return module
+
+
+def _bench_parser(script: str):
+    return _bench_module(script).build_parser()
+
+
+def flow_provenance_script():
+    return _bench_module("bench/flow_provenance.py")
 
 
 def _parsed(argv: list[str]):
@@ -139,6 +148,28 @@ def test_the_commands_give_the_shipped_files_recorded_recipe(commands) -> None:
     specs = " ".join(f"sim:{s}:{covariance.frames}:nasal:160x160:random" for s in covariance.seeds)
     assert source.endswith(f"pair error {covariance.pair_error}: {specs}"), source
     assert trains[0].flow_weights == stages[2]["flow_weights"]
+
+
+def test_the_shipped_flow_provenance_is_the_recipes_flow_step(commands) -> None:
+    """The shipped file's ``flow_provenance`` (written by bench/flow_provenance.py, its flow file
+    being gone) names the flow step's data and validation seeds, input size, stride and
+    settings, and the file the pose steps read; its EPE is a measured, finite figure."""
+    _model, metadata = load_checkpoint(ROOT / SHIPPED)
+    record = metadata["flow_provenance"]
+    (flow,) = [args for tool, args, *_ in commands if tool == "train-flow"]
+    assert record["data_seeds"] == sim_seeds(flow.data) and record["data"] == list(flow.data)
+    assert record["val_seeds"] == sim_seeds(flow.val) and record["val"] == list(flow.val)
+    assert record["mode"] == flow.mode and record["input_size"] == list(flow.input_size)
+    assert record["frame_stride"] == flow.frame_stride
+    settings = record["flow_train_config"]
+    assert (settings["lr"], settings["batch_size"], settings["time_limit_min"]) == (
+        flow.lr,
+        flow.batch_size,
+        flow.time_limit,
+    )
+    assert record["path"] == str(Path(flow.out) / "flow_best.pt") == metadata["flow_weights"]
+    assert 0.0 < record["val_epe_px"] < 50.0 and record["val_pairs"] > 0
+    assert flow_provenance_script().recipe_flow_arguments() == flow
 
 
 def test_named_steps_run_alone_and_an_unknown_step_runs_nothing() -> None:
