@@ -1,6 +1,7 @@
 """`remote finetune` on a simulator case the shipped file never saw, scored against both priors.
 
-    python bench/finetune_domain_shift.py OUT_DIR --time-limit 5 --frames 160 --threads 1
+    python bench/finetune_domain_shift.py OUT_DIR --time-limit 5 --frames 160 --threads 1 \
+        [--motion-scale 0.3] [--finetune-args "--keyframe-motion-px 0"]
 
 The domain shift: the nasal scene with another mucosa texture family (paler, yellower tissue,
 denser and darker vessels, coarser colour patches; the scene profile is replaced in this process
@@ -13,7 +14,9 @@ finetune`` runs on FIT's bag; the checkpoint then tracks TEST, whose labels it c
 X it stores, and ATE / RTE / ROT are compared with "no motion" and "constant velocity" (the
 checkpoint's ``motion_prior``, fitted on FIT) on the same frames, for the network alone and for
 the tracker's default chain fused with that prior. The shipped file on TEST with the true X (the
-network alone) is the reference. Writes OUT_DIR/domain_shift.json and prints it.
+network alone) is the reference. ``--motion-scale`` scales the simulated hand-held motion (0.3:
+about the real footage's fraction of a pixel per pair at k = 4, NOTES §6); ``--finetune-args``
+passes more flags to `remote finetune`. Writes OUT_DIR/domain_shift.json and prints it.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import argparse
 import json
 import math
 import os
+import shlex
 import subprocess
 import sys
 import time
@@ -71,12 +75,18 @@ def true_camera_to_tool() -> np.ndarray:
     return make_pose(quat_to_rot(quat), X_LEVER_M)
 
 
-def render(seed: int, frames: int, size: int) -> InMemorySequence:
-    """One sequence of the shifted family (exact camera poses)."""
+def render(seed: int, frames: int, size: int, motion_scale: float = 1.0) -> InMemorySequence:
+    """One sequence of the shifted family (exact camera poses), its hand-held motion scaled by
+    ``motion_scale``."""
     from remote_core.sim import simulate
 
     config = SimConfig(
-        scene="nasal", size=(size, size), seed=seed, frames=frames, render=SHIFTED_LIGHT
+        scene="nasal",
+        size=(size, size),
+        seed=seed,
+        frames=frames,
+        render=SHIFTED_LIGHT,
+        motion_scale=motion_scale,
     )
     shots = list(simulate(config))
     return InMemorySequence(
@@ -124,6 +134,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, nargs=2, default=(7101, 7102), metavar=("FIT", "TEST"))
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--base", default="remote_ros/data/remote_sim.pt")
+    parser.add_argument("--motion-scale", type=float, default=1.0)
+    parser.add_argument("--finetune-args", default="", help="more `remote finetune` flags")
     args = parser.parse_args(argv)
     import torch
 
@@ -134,15 +146,16 @@ def main(argv: list[str] | None = None) -> int:
     scenes.PROFILES["nasal"] = SHIFTED_NASAL
     args.out.mkdir(parents=True, exist_ok=True)
     X = true_camera_to_tool()
-    fit = marker_labels(render(args.seeds[0], args.frames, args.size), X, 1)
-    test = marker_labels(render(args.seeds[1], args.frames, args.size), X, 2)
+    fit = marker_labels(render(args.seeds[0], args.frames, args.size, args.motion_scale), X, 1)
+    test = marker_labels(render(args.seeds[1], args.frames, args.size, args.motion_scale), X, 2)
     bag = args.out / "fit_bag"
     write_sequence(fit, bag, progress=False, force=True)
     checkpoint = args.out / "finetuned.pt"
     started = time.monotonic()
     done = subprocess.run(
         ["remote", "finetune", str(bag), "--out", str(checkpoint), "--checkpoint", args.base,
-         "--time-limit", str(args.time_limit), "--threads", str(args.threads), "--no-progress"],
+         "--time-limit", str(args.time_limit), "--threads", str(args.threads), "--no-progress",
+         *shlex.split(args.finetune_args)],
         capture_output=True, text=True, env=os.environ, check=False,
     )  # fmt: skip
     sys.stderr.write(done.stderr)
@@ -157,6 +170,9 @@ def main(argv: list[str] | None = None) -> int:
         "frames": args.frames,
         "seeds": list(args.seeds),
         "time_limit_min": args.time_limit,
+        "motion_scale": args.motion_scale,
+        "finetune_args": args.finetune_args,
+        "keyframe_rule": metadata["finetune"]["settings"].get("keyframe_rule"),
         "finetune_wall_s": round(wall, 1),
         "finetune_stdout": done.stdout.strip(),
         "load_average_1min": round(os.getloadavg()[0], 1),

@@ -1,7 +1,8 @@
 """Calibrate X = T_tool_cam from one labelled recording with the tracker's own motion estimates.
 
-``calibrate_sequence`` runs the tracker (the node's, `remote_core.evaluate.track_sequence`) over
-a labelled sequence whose poses are a tool's (``remote_core.data.tool_frame.label_poses``: a
+``calibrate_sequence`` runs the tracker (the node's, `remote_core.evaluate.track_sequence`, built
+with ``HAND_EYE_TRACKER_OPTIONS``: the fixed stride, the network's own motion) over a labelled
+sequence whose poses are a tool's (``remote_core.data.tool_frame.label_poses``: a
 converted sequence's X is taken out first), collects its keyframe pairs, chains each unbroken
 run of pairs into camera poses at the keyframes and pairs those with the labels at the same
 keyframes over several spans (``remote_core.handeye.span_pairs``: longer spans rotate more,
@@ -27,6 +28,15 @@ from remote_core.tracker import Tracker
 
 DEFAULT_SPANS = (1, 4, 16)
 """Spans, in keyframe pairs, of the hand-eye pairs (see ``span_pairs``)."""
+
+HAND_EYE_TRACKER_OPTIONS = {"keyframe_motion_px": 0.0, "fusion": False}
+"""The tracker options (`remote_core.tracker_options.TrackerOptions` fields) the hand-eye's
+camera motions come from, whatever the checkpoint's: the fixed stride (the spans count
+keyframes, and it gives the most pairs) and the network's own motion rather than the chain fused
+with a motion prior, which pulls every pair toward the prior (its rotation toward the anchor
+within a few pairs) and so biases B. On bench/finetune_domain_shift.py's shifted case (seed
+7101, 320 frames) the fused motions put X 12.1 deg and 118 mm off the true one, the network's
+own 9.0 deg and 20 mm (docs/training.md)."""
 
 
 class _LabelsAsPoses:

@@ -128,7 +128,8 @@ def test_finetune_end_to_end_lowers_validation_error_and_writes_full_metadata(
     tmp_path: Path,
 ) -> None:
     """About a minute: a tiny base checkpoint, a 48-frame simulated bag with marker-frame
-    labels (X of 140 deg, 15 cm lever); validation ATE falls, the metadata is complete."""
+    labels (X of 140 deg, 15 cm lever), a keyframe rule given on the command line; validation
+    ATE falls, the metadata is complete and carries the rule."""
     from msg_bridge.bag import write_sequence
     from remote_core.models import build_model, get_config
     from remote_core.models.checkpoint import save_checkpoint
@@ -157,6 +158,10 @@ def test_finetune_end_to_end_lowers_validation_error_and_writes_full_metadata(
         str(base),
         "--time-limit",
         "1",
+        "--keyframe-motion-px",
+        "1",
+        "--keyframe-max-span",
+        "6",
         "--lr",
         "1e-3",
         "--threads",
@@ -174,6 +179,9 @@ def test_finetune_end_to_end_lowers_validation_error_and_writes_full_metadata(
     assert after < before and record["best_epoch"] >= 1
     assert record["base_checkpoint"] == str(base) and len(record["base_sha256"]) == 64
     assert (record["train_frames"], record["val_frames"]) == (38, 10)
+    # The keyframe rule given: trained at its spacings, stored for the tracker.
+    assert (metadata["keyframe_motion_px"], metadata["keyframe_max_span"]) == (1.0, 6)
+    assert record["settings"]["training_spans"] == [2, 4, 6]
     assert metadata["motion_prior"]["pairs"] > 0 and metadata["init"] == str(base)
     assert (tmp_path / "ft.run" / "log.csv").is_file()
     assert not (tmp_path / "ft.run" / "last.pt").exists()

@@ -3,9 +3,10 @@
 LABELLED is a labelled bag (from `remote convert`, or a robot's recording with ``--tf-world`` /
 ``--tf-tool``), a dataset folder (``--format``) or a ``sim:`` spec whose labels are a tool's
 poses (an optical tracker's marker, a robot's flange). The tracker (the checkpoint's
-TrackerOptions, as `remote evaluate` builds it) runs over it; its keyframe motions, paired with
-the labels' motions at the same keyframes, give AX = XB (``remote_core.calibrate``). Prints X,
-the translation scale (label metres per tracker metre), the residuals (rotation deg,
+TrackerOptions, as `remote evaluate` builds it, at the fixed stride and with the network's own
+motion: ``remote_core.calibrate.HAND_EYE_TRACKER_OPTIONS``) runs over it; its keyframe motions,
+paired with the labels' motions at the same keyframes, give AX = XB (``remote_core.calibrate``).
+Prints X, the translation scale (label metres per tracker metre), the residuals (rotation deg,
 translation mm), the conditioning and the pairs; writes the YAML (``remote_core.handeye``) that
 `remote evaluate --calibration` reads. Exit code 2 with the reason when the motion does not
 determine X (e.g. a few degrees of rotation and one direction of travel).
@@ -84,7 +85,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     """Track, solve, print, write; UserError (exit 2) naming LABELLED when X is undetermined."""
     from msg_bridge.bag import BagError
-    from remote_core.calibrate import calibrate_sequence
+    from remote_core.calibrate import HAND_EYE_TRACKER_OPTIONS, calibrate_sequence
     from remote_core.data import FrameReadError
     from remote_core.evaluate import EvaluationError
     from remote_core.frames import FrameError
@@ -113,9 +114,8 @@ def run(args: argparse.Namespace) -> int:
             device=args.device,
             override_label="option",
             frame_stride=args.frame_stride,
-            # The hand-eye's spans count keyframes: the fixed stride gives it the most pairs.
-            keyframe_motion_px=0.0,
             threads=_threads(args.threads),
+            **HAND_EYE_TRACKER_OPTIONS,
         )
     except (CheckpointError, ValueError) as exc:
         raise UserError(str(exc)) from exc

@@ -6,8 +6,9 @@
 Three steps inside one wall-clock budget (``--time-limit`` minutes, default 10):
 
 1. calibrate: X = T_tool_cam by hand-eye (AX = XB, ``remote_core.handeye``) from the labels
-   (the recording's poses, T_world_tool) and the base checkpoint's own relative motions on
-   the recording (``--calibration FILE`` from `remote calibrate` skips this). When the motion
+   (the recording's poses, T_world_tool) and the base checkpoint's network's own relative
+   motions on the recording (``remote_core.calibrate.HAND_EYE_TRACKER_OPTIONS``; ``--calibration
+   FILE`` from `remote calibrate` skips this). When the motion
    determines X only roughly (a hand-held scope that barely turns), it takes the rough X and
    says how well it is known; when the solver cannot solve at all, it says why and goes on
    with X = identity: the network then learns the labels' frame directly, as the REMOTE
@@ -15,12 +16,16 @@ Three steps inside one wall-clock budget (``--time-limit`` minutes, default 10):
 2. fine-tune the base checkpoint (default the shipped one) on camera poses T_world_tool @ X of
    the recording's first 80 %, validating on the last 20 % (``--val-fraction``) every epoch by
    tracking it, and keeping the epoch with the lowest validation ATE (the base's own weights
-   when no epoch beats them). Defaults for a tiny real dataset on a 2-core CPU: Adam at lr
-   1e-4, batches of 8, short epochs (10 steps) so the time limit is met to within one epoch,
-   colour jitter 0.1 and mirroring, the flow network and the early extractor stages frozen.
+   when no epoch beats them). It keeps the base's keyframe rule (``--keyframe-motion-px``,
+   ``--keyframe-max-span`` override it; 0 px: the fixed stride): the training pairs are
+   sampled at the rule's spacings and the validation tracks by the rule, as the node will.
+   Defaults for a tiny real dataset on a 2-core CPU: Adam at lr 1e-4, batches of 8, short
+   epochs (10 steps) so the time limit is met to within one epoch, colour jitter 0.1 and
+   mirroring, the flow network and the early extractor stages frozen.
 3. write ``--out`` with ``camera_to_tool`` (X, 4x4), ``motion_prior`` (fitted on the training
-   part) and ``finetune`` (base checkpoint and its SHA-256, the recording, X's calibration
-   and residuals, the time limit, epochs, validation figures against both priors).
+   part), the keyframe rule, and ``finetune`` (base checkpoint and its SHA-256, the
+   recording, X's calibration and residuals, the time limit, epochs, validation figures
+   against both priors).
 
 At the end it prints the validation tail's ATE / RTE / ROT as ratios to "no motion" and to
 "constant velocity" (the training part's mean relative motion at every pair).
@@ -34,16 +39,13 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
-from remote_ros.cli import UserError
+from remote_ros.cli import UserError, add_keyframe_arguments, keyframe_overrides
 from remote_ros.cli._sources import open_sources
 
 if TYPE_CHECKING:
     from remote_core.models.remote import PoseNet
 
 DEFAULT_TIME_LIMIT_MIN = 10.0
-FIXED_STRIDE = {"keyframe_motion_px": 0.0}
-"""The hand-eye takes the base's pairs at the fixed stride (the most pairs per recording, at
-the spacing the fine-tune trains on), whatever keyframe rule the base is tracked with."""
 RAW_NETWORK = {"fusion": False}
 """Validation scores the network's own chain, not the chain fused with a motion prior (the
 tracker's default), so that epochs are chosen by what the network learnt."""
@@ -119,6 +121,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--steps-per-epoch", type=_positive(int), default=10, help="steps between validations"
     )
+    add_keyframe_arguments(parser)
     parser.add_argument("--threads", type=_positive(int), metavar="N", help="torch CPU threads")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
@@ -177,8 +180,10 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
     import torch
 
+    from remote_core.calibrate import HAND_EYE_TRACKER_OPTIONS
     from remote_core.evaluate import track_sequence
     from remote_core.frames import parse_crop
+    from remote_core.keyframes import KeyframeRule, describe_rule
     from remote_core.models.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
     from remote_core.motion_prior import MotionPriorError, fit_sequences_prior
     from remote_core.tracker_options import TrackerOptions
@@ -206,10 +211,14 @@ def run(args: argparse.Namespace) -> int:
     try:
         model, base_metadata = load_checkpoint(base)
         options = TrackerOptions.resolve(
-            base_metadata, FIXED_STRIDE, model=model, checkpoint=str(base)
+            base_metadata, HAND_EYE_TRACKER_OPTIONS, model=model, checkpoint=str(base)
+        )
+        ruled = TrackerOptions.resolve(
+            base_metadata, keyframe_overrides(args), model=model, checkpoint=str(base)
         )
     except (CheckpointError, ValueError) as exc:
         raise UserError(str(exc)) from exc
+    rule = KeyframeRule(ruled.frame_stride, ruled.keyframe_motion_px, ruled.keyframe_max_span)
     sequences = open_sources([args.labelled], args.format)
     if len(sequences) != 1:
         raise UserError(f"{args.labelled}: holds {len(sequences)} sequences; give one recording")
@@ -221,7 +230,12 @@ def run(args: argparse.Namespace) -> int:
         prior = fit_sequences_prior([train_part], stride, source=f"{args.labelled} (training)")
     except (ValueError, MotionPriorError) as exc:
         raise UserError(str(exc)) from exc
-    tracking = {"frame_stride": stride, "crop": base_metadata.get("crop")}
+    tracking = {
+        "frame_stride": stride,
+        "crop": base_metadata.get("crop"),
+        "keyframe_motion_px": rule.motion_px,
+        "keyframe_max_span": rule.max_span,
+    }
 
     def validate(net: torch.nn.Module) -> dict[str, Any]:
         net.eval()
@@ -234,8 +248,8 @@ def run(args: argparse.Namespace) -> int:
     before = validate(model)
     val_seconds = time.monotonic() - clock
     _say(
-        f"{len(train_part)} training and {len(val_part)} validation frames; base validation "
-        + _ratios_text(before)
+        f"{len(train_part)} training and {len(val_part)} validation frames, "
+        f"{describe_rule(rule)}; base validation " + _ratios_text(before)
     )
     frozen = freeze_for_finetune(model)
     crop = parse_crop(base_metadata.get("crop"))
@@ -254,6 +268,8 @@ def run(args: argparse.Namespace) -> int:
             loss_init_s_t=float(base_config.get("loss_init_s_t", -6.91)),
             loss_init_s_q=float(base_config.get("loss_init_s_q", -3.0)),
             frame_stride=stride,
+            keyframe_motion_px=rule.motion_px,
+            keyframe_max_span=rule.max_span,
             seed=args.seed,
             steps_per_epoch=args.steps_per_epoch,
             best_metric="ATE",
@@ -263,6 +279,7 @@ def run(args: argparse.Namespace) -> int:
         train_set = PairDataset(
             [train_part],
             frame_stride=stride,
+            spans=rule.training_spans(),
             input_size=model.config.input_size,
             crop=crop,
             jitter=ColorJitter(0.1, 0.1, 0.1, 0.1),
@@ -332,6 +349,8 @@ def run(args: argparse.Namespace) -> int:
             "lr": args.lr,
             "batch_size": args.batch_size,
             "steps_per_epoch": args.steps_per_epoch,
+            "keyframe_rule": describe_rule(rule),
+            "training_spans": list(rule.training_spans()),
             "frozen": [type(module).__name__ for module in frozen],
         },
     )
