@@ -68,6 +68,44 @@ def test_missing_inputs_are_one_line_errors(capsys, tmp_path: Path) -> None:
     assert "the output's folder" in capsys.readouterr().err and not out.exists()
 
 
+def test_a_part_shorter_than_the_keyframe_rules_latest_keyframe_is_refused(
+    capsys, tmp_path: Path
+) -> None:
+    """With a keyframe rule the tracker may wait ``--keyframe-max-span`` frames for a pair: a
+    40-frame recording's 8-frame validation tail has no pair 16 frames apart, which is said
+    (with the way out) before any training; the fixed stride has pairs there."""
+    from msg_bridge.bag import write_sequence
+    from remote_core.models import build_model, get_config
+    from remote_core.models.checkpoint import save_checkpoint
+    from remote_core.train.finetune import LabelledSpan
+    from remote_core.train.sources import simulate_sequence
+
+    torch.manual_seed(0)
+    base = tmp_path / "tiny.pt"
+    save_checkpoint(
+        base,
+        build_model(get_config("remote-fc", input_size=(32, 32))),
+        {"frame_stride": 4, "keyframe_motion_px": 1.5, "keyframe_max_span": 16},
+    )
+    sim = simulate_sequence("sim:5:40:nasal:48x40")
+    bag = tmp_path / "labelled"
+    write_sequence(LabelledSpan(sim, 0, len(sim), sim.poses, sim.valid, "rec"), bag, progress=False)
+    out = tmp_path / "ft.pt"
+    argv = ["finetune", str(bag), "--out", str(out), "--checkpoint", str(base), "--no-progress"]
+    assert main([*argv, "--calibration", str(_identity_calibration(tmp_path))]) == 2
+    err = capsys.readouterr().err
+    assert "val part (frames 32-39 of 40" in err and "16 frames apart" in err, err
+    assert "--keyframe-max-span" in err and not out.exists()
+
+
+def _identity_calibration(folder: Path) -> Path:
+    from remote_core.handeye.calibration import HandEyeCalibration, save_calibration
+
+    path = folder / "identity.yaml"
+    save_calibration(HandEyeCalibration(np.eye(4), 1.0, 0.0, 0.0, 1.0, 1, source="test"), path)
+    return path
+
+
 def test_split_converts_the_labels_and_keeps_the_tail_apart() -> None:
     camera = _constant_motion(20, STEP)
     X = _X()

@@ -225,11 +225,19 @@ def run(args: argparse.Namespace) -> int:
     seq = sequences[0]
     stride = options.frame_stride
     X, calibration = _camera_to_tool(args, options.build(model), seq, base)
+    # Each part needs a pair at the rule's latest keyframe: the tracker may wait that long.
+    pair_span = rule.max_span if rule.adaptive else stride
     try:
-        train_part, val_part = split_recording(seq, X, args.val_fraction, stride)
+        train_part, val_part = split_recording(seq, X, args.val_fraction, pair_span)
         prior = fit_sequences_prior([train_part], stride, source=f"{args.labelled} (training)")
     except (ValueError, MotionPriorError) as exc:
-        raise UserError(str(exc)) from exc
+        hint = (
+            f" ({describe_rule(rule)}: lower --keyframe-max-span, or --keyframe-motion-px 0 "
+            "for the fixed stride)"
+            if rule.adaptive
+            else ""
+        )
+        raise UserError(f"{exc}{hint}") from exc
     tracking = {
         "frame_stride": stride,
         "crop": base_metadata.get("crop"),
