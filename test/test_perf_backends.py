@@ -267,6 +267,7 @@ def test_the_real_int8_build_passes_the_gate_and_a_wrong_scale_is_refused(
     assert refused["vs_fp32_translation_of_ate"] > 2 * int8_gate.MAX_TRANSLATION_DEVIATION
 
 
+@pytest.mark.slow  # 18-22 s: kept out of the 4-minute default set
 def test_a_refused_int8_build_falls_back_with_the_gate_reason(
     model, reuse_export, reuse_quantised, small_gate, monkeypatch, caplog
 ) -> None:
@@ -338,6 +339,7 @@ def test_the_shipped_checkpoint_passes_the_whole_gate_and_a_wrong_scale_is_refus
     assert "int8 refused (" in caplog.text
 
 
+@pytest.mark.slow  # 18-22 s: kept out of the 4-minute default set
 def test_a_build_is_kept_on_disk_and_reused_until_anything_it_depends_on_changes(
     model, reuse_export, reuse_quantised, small_gate, monkeypatch, tmp_path
 ) -> None:
