@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from remote_core.evaluate import track_sequence
-from remote_core.geometry import make_pose, quat_to_rot
+from remote_core.geometry import make_pose, quat_to_rot, rotation_angle
 from remote_core.motion_prior import MotionPrior
 from remote_core.sim import scenes
 from remote_core.sim.config import RenderOptions, SimConfig
@@ -176,9 +176,7 @@ def main(argv: list[str] | None = None) -> int:
         "finetune_wall_s": round(wall, 1),
         "finetune_stdout": done.stdout.strip(),
         "load_average_1min": round(os.getloadavg()[0], 1),
-        "X_rotation_error_deg": math.degrees(
-            math.acos(np.clip((np.trace(error[:3, :3]) - 1) / 2, -1, 1))
-        ),
+        "X_rotation_error_deg": math.degrees(float(rotation_angle(error[:3, :3]))),
         "X_lever_error_mm": float(np.linalg.norm(error[:3, 3]) * 1000),
         "calibration": metadata["finetune"]["calibration"],
         "epochs": metadata["finetune"]["epochs_completed"],

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from remote_core.geometry import rotation_angle
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 SHIPPED = "remote_ros/data/remote_sim.pt"
@@ -45,7 +47,7 @@ def x_error(job: tuple[float, bool, bool, int, int]) -> tuple[float, float, floa
     loaded = load_tracker(SHIPPED, fusion=fusion, threads=1, precision="fp32", **options)
     calibration = calibrate_camera_to_tool(loaded.tracker, labelled, f"tracker:{SHIPPED}")
     error = np.linalg.inv(X) @ calibration.camera_to_tool
-    angle = math.degrees(math.acos(np.clip((np.trace(error[:3, :3]) - 1) / 2, -1, 1)))
+    angle = math.degrees(float(rotation_angle(error[:3, :3])))
     return (
         angle,
         float(np.linalg.norm(error[:3, 3]) * 1000),

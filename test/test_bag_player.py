@@ -184,20 +184,13 @@ class _TimedPublisher:
         return getattr(self._real, name)
 
 
-def test_the_player_publishes_at_recorded_time_over_rate_and_a_stall_does_not_shift_the_rest(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """The schedule behind the DDS test's slope and jitter (slow), on a fake clock: with
-    --rate 2 --start-offset 0.5 each message is due (stamp - start) / 2 after the start; a
-    publish that stalls 0.3 s makes the messages due meanwhile go at once, and the later ones
-    keep their times (the schedule is absolute, so delays never accumulate)."""
+def _play_at_rate_2_from_half_a_second(
+    bag: Path, clock: _FakeClock, stall_at: int = -1, stall_ns: int = 0
+) -> tuple[dict, _TimedPublisher, int]:
+    """Play /a of ``bag`` with --rate 2 --start-offset 0.5 on ``clock`` (the module's time
+    already replaced by it): (messages sent per topic, the timed publisher, the start time)."""
     import rclpy
 
-    stall_at, stall_ns = 4, 3 * S // 10
-    bag = write_bag(tmp_path / "bag", [("/a", POSE, BAG_START_NS + i * S // 10, pose_msg(i))
-                                       for i in range(20)])  # fmt: skip
-    clock = _FakeClock()
-    monkeypatch.setattr(bag_player, "time", clock)
     rclpy.init()
     try:
         with closing(open_bag(bag)) as reader:
@@ -211,6 +204,22 @@ def test_the_player_publishes_at_recorded_time_over_rate_and_a_stall_does_not_sh
             player.destroy_node()
     finally:
         rclpy.try_shutdown()
+    return sent, timed, began_ns
+
+
+def test_the_player_publishes_at_recorded_time_over_rate_and_a_stall_does_not_shift_the_rest(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The schedule behind the DDS test's slope and jitter (slow), on a fake clock: with
+    --rate 2 --start-offset 0.5 each message is due (stamp - start) / 2 after the start; a
+    publish that stalls 0.3 s makes the messages due meanwhile go at once, and the later ones
+    keep their times (the schedule is absolute, so delays never accumulate)."""
+    stall_at, stall_ns = 4, 3 * S // 10
+    bag = write_bag(tmp_path / "bag", [("/a", POSE, BAG_START_NS + i * S // 10, pose_msg(i))
+                                       for i in range(20)])  # fmt: skip
+    clock = _FakeClock()
+    monkeypatch.setattr(bag_player, "time", clock)
+    sent, timed, began_ns = _play_at_rate_2_from_half_a_second(bag, clock, stall_at, stall_ns)
     assert sent == {"/a": 15}
     assert timed.payloads == bag_bytes(bag, "/a")[5:]  # recorded 0.5 s and later
     due_ns = [began_ns + (i * S // 10 - S // 2) // 2 for i in range(5, 20)]
@@ -230,8 +239,6 @@ def test_the_schedule_starts_when_the_reader_hands_over_the_first_message(
     the whole schedule: the first message goes at once and the rest keep the recorded spacing
     over the rate, instead of the first ones bursting out to catch up (the DDS test's slope
     fell to 0.36 that way under load)."""
-    import rclpy
-
     slow_open_ns = 3 * S // 10
     bag = write_bag(tmp_path / "bag", [("/a", POSE, BAG_START_NS + i * S // 10, pose_msg(i))
                                        for i in range(20)])  # fmt: skip
@@ -244,19 +251,7 @@ def test_the_schedule_starts_when_the_reader_hands_over_the_first_message(
         yield from real_read(*args, **kwargs)
 
     monkeypatch.setattr(bag_player, "read_messages", slow_first_chunk)
-    rclpy.init()
-    try:
-        with closing(open_bag(bag)) as reader:
-            topics, _ = bag_player.select_topics(reader, ["/a"])
-            options = bag_player.PlayOptions(rate=2.0, start_offset_s=0.5, qos="reliable")
-            player = bag_player.BagPlayer(topics, options)
-            timed = _TimedPublisher(player._topic_publishers["/a"], clock, -1, 0)
-            player._topic_publishers["/a"] = timed
-            began_ns = clock.now_ns
-            sent = player.play(reader, clock)
-            player.destroy_node()
-    finally:
-        rclpy.try_shutdown()
+    sent, timed, began_ns = _play_at_rate_2_from_half_a_second(bag, clock)
     assert sent == {"/a": 15}
     expected = [began_ns + slow_open_ns + (i * S // 10 - S // 2) // 2 for i in range(5, 20)]
     assert np.abs(np.array(timed.times_ns) - expected).max() <= 1000, (timed.times_ns, expected)
