@@ -186,6 +186,7 @@ def test_evaluate_reports_a_bad_checkpoint_in_one_line(bag, tmp_path):
     assert "bad.pt" in done.stderr and "Traceback" not in done.stderr
 
 
+@pytest.mark.slow  # three evaluations, 26-33 s: the default set stays under its 4 minutes
 def test_evaluate_scores_in_the_tool_frame_of_a_calibration_or_checkpoint(
     bag, checkpoint, tmp_path, capsys
 ):

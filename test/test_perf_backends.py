@@ -441,8 +441,18 @@ def test_the_bench_times_the_onnx_backend_by_its_own_stages(
     assert (
         cost["refusals"] == [] and cost["pairs"] == 4 and cost["vs_fp32_translation_rmse_mm"] < 1e-3
     )
-    assert result["ceiling"]["peak_precision"] == "fp32"
-    assert result["peak_gflops"] == result["ceiling"]["gemm_gflops"]["fp32"]
+    ceiling = result["ceiling"]
+    assert ceiling["peak_precision"] == "fp32"
+    # fp32's probe (0.01 s here, so it may come out low), raised where the pipeline or its
+    # fp32 baseline ran faster than it (`settle_peak`): then that one's fraction is exactly 1
+    probe = ceiling["gemm_gflops"]["fp32"]
+    assert result["peak_gflops"] == ceiling["fp32_peak_gflops"]
+    if ceiling["peak_raised"]:
+        assert result["peak_gflops"] >= probe
+        assert 1.0 in (result["fraction_of_peak"], ceiling["baseline_fraction_of_fp32_peak"])
+    else:
+        assert result["peak_gflops"] == probe
+        assert result["fraction_of_peak"] <= 1.0
 
 
 def test_a_prepared_backend_passes_through_prepare_for_inference() -> None:
