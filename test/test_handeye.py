@@ -13,6 +13,7 @@ import math
 import numpy as np
 import pytest
 
+import remote_core.handeye.solve as solve_module
 from remote_core.geometry import (
     chain_poses,
     invert_pose,
@@ -25,6 +26,8 @@ from remote_core.geometry import (
 from remote_core.handeye import (
     HandEyeCalibration,
     HandEyeError,
+    calibration_from_dict,
+    calibration_to_dict,
     load_calibration,
     save_calibration,
     solve_hand_eye,
@@ -100,6 +103,7 @@ def test_noisy_labels_and_camera_recover_x_within_tolerance(
     assert scale < 0.08, cal.translation_scale
     assert lever < 0.020, lever
     assert cal.pairs == len(A) and cal.source == "sim"
+    assert not cal.lever_held_back
     assert math.isfinite(cal.condition) and cal.condition >= 1.0
     assert "condition" in cal.describe() and "translation_scale" in cal.describe()
 
@@ -159,6 +163,46 @@ def test_lever_without_rotation_keeps_the_prior_and_says_so() -> None:
     assert math.degrees(float(rotation_angle(cal.camera_to_tool[:3, :3].T @ X_TRUE[:3, :3]))) < 1e-6
 
 
+def _steady_turn_pairs(seed: int):
+    """(A, B, independent) for a scope turning steadily about its y axis (0.4 deg per pair,
+    0.15 deg wobble) while advancing 0.5 mm, seen by a tracker whose rotations are good and
+    whose translations are the advance plus noise twice its size (true scale 1)."""
+    rng = np.random.default_rng(seed)
+    n, step = 80, 0.5e-3
+    turn = np.array([0.0, math.radians(0.4), 0.0]) + rng.normal(0, math.radians(0.15), (n, 3))
+    rot = quat_to_rot(quat_exp(turn / 2))
+    advance = np.array([0.0, 0.0, step])
+    camera = chain_poses(np.eye(4), make_pose(rot, advance + rng.normal(0, step / 10, (n, 3))))
+    tool = _perturb(rng, camera @ invert_pose(X_TRUE), 1e-4 / math.sqrt(3), 0.0)
+    seen = make_pose(
+        rot @ quat_to_rot(quat_exp(rng.normal(0, math.radians(0.05) / 2, (n, 3)))),
+        advance + rng.normal(0, 2 * step, (n, 3)),
+    )
+    return span_pairs(tool, chain_poses(np.eye(4), seen))
+
+
+def _scale_share(A: np.ndarray, B: np.ndarray, cal: HandEyeCalibration) -> float:
+    """The fitted scale as a share of the travel ratio (tool travel over camera travel)."""
+    ratio = np.linalg.norm(A[:, :3, 3], axis=1).sum() / np.linalg.norm(B[:, :3, 3], axis=1).sum()
+    return cal.translation_scale / float(ratio)
+
+
+def test_a_lever_that_takes_over_the_translation_is_held_at_the_prior(monkeypatch) -> None:
+    A, B, independent = _steady_turn_pairs(seed=3)
+    with monkeypatch.context() as patch:
+        patch.setattr(solve_module, "MIN_SCALE_SHARE", -math.inf)
+        free = solve_hand_eye(A, B, independent=independent)
+    # The premise: left free, the lever explains the tool's travel and the scale collapses.
+    assert free.lever_axes_estimated == 3 and not free.lever_held_back
+    assert _scale_share(A, B, free) < solve_module.MIN_SCALE_SHARE
+    cal = solve_hand_eye(A, B, independent=independent)
+    assert cal.lever_held_back and cal.lever_axes_estimated == 0
+    np.testing.assert_array_equal(cal.camera_to_tool[:3, 3], np.zeros(3))
+    assert 0.5 < _scale_share(A, B, cal) < 2.0  # the camera carries the translation again
+    assert "kept at the prior: fitted freely it explained" in cal.describe()
+    assert calibration_from_dict(calibration_to_dict(cal)).lever_held_back
+
+
 def test_too_few_pairs_and_bad_shapes() -> None:
     with pytest.raises(HandEyeError, match="at least 3 pairs"):
         solve_hand_eye(np.tile(np.eye(4), (2, 1, 1)), np.tile(np.eye(4), (2, 1, 1)))
@@ -175,10 +219,11 @@ def test_yaml_round_trip(tmp_path, nasal_camera_poses: np.ndarray) -> None:
     np.testing.assert_allclose(back.camera_to_tool, cal.camera_to_tool, atol=1e-12)
     for key in ("translation_scale", "rotation_residual_deg", "condition", "rotation_std_deg"):
         assert getattr(back, key) == pytest.approx(getattr(cal, key), rel=1e-12)
-    assert (back.pairs, back.source, back.lever_axes_estimated) == (
+    assert (back.pairs, back.source, back.lever_axes_estimated, back.lever_held_back) == (
         cal.pairs,
         "tracker:x.pt",
         cal.lever_axes_estimated,
+        False,
     )
     assert [p.name for p in tmp_path.iterdir()] == ["calib.yaml"]
 

@@ -46,6 +46,9 @@ class HandEyeCalibration:
     ``lever_axes_estimated``: how many components of t_X the pairs' rotations determined
     (0: t_X is the prior, 3: fully estimated); ``lever_std_m``: 1-sigma of t_X's
     worst-determined estimated component (metres; nan when none was estimated).
+    ``lever_held_back``: True when a freely fitted lever took over the tool's translation (the
+    scale fell under ``remote_core.handeye.solve.MIN_SCALE_SHARE`` of the travel ratio) and t_X
+    was therefore kept at the prior.
     """
 
     camera_to_tool: Array = field(repr=False)
@@ -58,14 +61,21 @@ class HandEyeCalibration:
     rotation_std_deg: float = float("nan")
     lever_axes_estimated: int = 0
     lever_std_m: float = float("nan")
+    lever_held_back: bool = False
 
     def describe(self) -> str:
         """A few lines for a terminal: X, scale, residuals, conditioning and pairs."""
         X = self.camera_to_tool
         q = rot_to_quat(X[:3, :3])
         angle = math.degrees(float(rotation_angle(X[:3, :3])))
+        held = (
+            "kept at the prior: fitted freely it explained the tool's translation from the "
+            "labels' own rotations, leaving the camera's none"
+        )
         lever = {
-            0: "not observable from these rotations: kept at the prior",
+            0: held
+            if self.lever_held_back
+            else "not observable from these rotations: kept at the prior",
             3: f"estimated (worst 1-sigma {self.lever_std_m * 1e3:.2f} mm)",
         }.get(
             self.lever_axes_estimated,
@@ -111,6 +121,7 @@ def calibration_to_dict(calibration: HandEyeCalibration) -> dict[str, Any]:
         data[key] = float(getattr(calibration, key))
     data["pairs"] = int(calibration.pairs)
     data["lever_axes_estimated"] = int(calibration.lever_axes_estimated)
+    data["lever_held_back"] = bool(calibration.lever_held_back)
     data["source"] = str(calibration.source)
     return data
 
@@ -167,6 +178,7 @@ def calibration_from_dict(data: Any) -> HandEyeCalibration:
         camera_to_tool=X,
         pairs=pairs,
         lever_axes_estimated=axes,
+        lever_held_back=data.get("lever_held_back", False) is True,
         source=str(data.get("source", "")),
         **values,
     )

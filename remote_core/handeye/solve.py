@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -54,6 +55,16 @@ MAX_LEVER_STD_M = 0.01
 
 HUBER_K = 3.0
 """Huber threshold on a pair's normalised residual (norm of a 3-vector / noise per axis)."""
+
+MIN_SCALE_SHARE = 0.1
+"""Least scale s, as a share of the travel ratio (the tool's summed translation over the
+camera's), that a fit with an estimated lever may end at. Below it the lever has taken over the
+tool's translation from the labels' own rotations: under a steady turn (I - R_A) t_X is a
+near-constant vector, like a steady advance, so it explains the labels without the camera. The
+fit is then redone with the lever at its prior (``lever_held_back``). Measured figures are in
+docs/training.md ("Hand-eye lever guard"): where the tracker has no rotation signal the held fit
+turned X errors of 84 and 177 deg into 16 and 24; where its rotations are good it mostly fixes
+the scale and can cost a few degrees of X, which is why the share is 0.1 and not larger."""
 
 _CHI3_MEDIAN = 1.5382
 """Median of the norm of a 3-vector of unit normal components (sqrt of chi2(3)'s median)."""
@@ -102,6 +113,83 @@ def _as_motions(motions: ArrayLike, name: str) -> Array:
     return arr
 
 
+@dataclass(frozen=True)
+class _Fit:
+    """One alternation's result (`_alternate`): X's rotation, the scale, the lever and its
+    estimated components, and the noise and Huber weights of the last iteration."""
+
+    R_X: Array
+    scale: float
+    t_X: Array
+    basis: Array
+    lever_std: float
+    sigma_w: float
+    sigma_t: float
+    weight_w: Array
+    weight_t: Array
+
+
+def _alternate(
+    A: Array,
+    B: Array,
+    prior: Array,
+    independent_share: float,
+    estimate_scale: bool,
+    travel_ratio: float,
+    rot_floor: float,
+    translation_noise_floor_m: float,
+    max_lever_std_m: float,
+    iterations: int,
+) -> _Fit:
+    """Alternate the weighted Wahba fit of R_X with the least squares of (s, t_X), Huber
+    weights and noise re-estimated each round, from R_X = I, s = ``travel_ratio`` (or 1 when
+    not estimated) and t_X = ``prior`` (module docstring)."""
+    n = len(A)
+    R_A, t_A = A[:, :3, :3], A[:, :3, 3]
+    t_B = B[:, :3, 3]
+    w_A, w_B = rotation_vectors(R_A), rotation_vectors(B[:, :3, :3])
+    lever_J = np.eye(3) - R_A  # t_A = s R_X t_B + lever_J t_X
+    sigma_w = max(rot_floor, float(np.median(np.linalg.norm(w_A, axis=1))))
+    sigma_t = max(translation_noise_floor_m, float(np.median(np.linalg.norm(t_A, axis=1))))
+    scale = travel_ratio if estimate_scale else 1.0
+    t_X = prior.copy()
+    weight_w = np.ones(n)
+    weight_t = np.ones(n)
+    R_X = np.eye(3)
+    basis = np.zeros((3, 0))
+    lever_std = float("nan")
+    for _ in range(iterations):
+        previous = (R_X.copy(), scale, t_X.copy())
+        a = np.concatenate([w_A / sigma_w, (t_A - lever_J @ t_X) / sigma_t])
+        b = np.concatenate([w_B / sigma_w, scale * t_B / sigma_t])
+        R_X = _wahba(a, b, np.concatenate([weight_w, weight_t]))
+        scale, t_X, basis, lever_std = _fit_scale_lever(
+            t_A,
+            R_X @ t_B[..., None],
+            lever_J,
+            weight_t / sigma_t**2,
+            independent_share * weight_t / sigma_t**2,
+            prior,
+            estimate_scale,
+            scale,
+            max_lever_std_m,
+        )
+        r_w = w_A - w_B @ R_X.T
+        r_t = t_A - scale * (t_B @ R_X.T) - lever_J @ t_X
+        sigma_w = _noise(r_w, weight_w, rot_floor)
+        sigma_t = _noise(r_t, weight_t, translation_noise_floor_m)
+        weight_w = _huber(np.linalg.norm(r_w, axis=1) / sigma_w)
+        weight_t = _huber(np.linalg.norm(r_t, axis=1) / sigma_t)
+        change = (
+            float(rotation_angle(previous[0].T @ R_X))
+            + abs(scale - previous[1]) / max(abs(scale), 1e-12)
+            + float(np.linalg.norm(t_X - previous[2]))
+        )
+        if change < 1e-10:
+            break
+    return _Fit(R_X, scale, t_X, basis, lever_std, sigma_w, sigma_t, weight_w, weight_t)
+
+
 def solve_hand_eye(
     tool_motions: ArrayLike,
     camera_motions: ArrayLike,
@@ -128,6 +216,8 @@ def solve_hand_eye(
     since chained spans share errors (and a tracker's bias) that would otherwise count many
     times; the lever's 1-sigma uses every pair's information scaled by the independent share.
     Pairs with a non-finite motion are dropped.
+    When the fit with an estimated lever ends with the scale under ``MIN_SCALE_SHARE`` of the
+    travel ratio, it is redone with the lever at ``lever_prior`` (``lever_held_back`` True).
     Raises HandEyeError (fewer than MIN_PAIRS usable pairs, no translation, or X's rotation
     1-sigma above ``max_rotation_std_deg``) and ValueError for wrong shapes.
     """
@@ -167,44 +257,31 @@ def solve_hand_eye(
             "determined"
         )
     rot_floor = math.radians(rotation_noise_floor_deg)
-    sigma_w = max(rot_floor, float(np.median(np.linalg.norm(w_A, axis=1))))
-    sigma_t = max(translation_noise_floor_m, float(np.median(np.linalg.norm(t_A, axis=1))))
-    scale = tool_travel / camera_travel if estimate_scale else 1.0
-    t_X = prior.copy()
-    weight_w = np.ones(n)
-    weight_t = np.ones(n)
-    R_X = np.eye(3)
-    basis = np.zeros((3, 0))
-    lever_std = float("nan")
-    for _ in range(iterations):
-        previous = (R_X.copy(), scale, t_X.copy())
-        a = np.concatenate([w_A / sigma_w, (t_A - lever_J @ t_X) / sigma_t])
-        b = np.concatenate([w_B / sigma_w, scale * t_B / sigma_t])
-        R_X = _wahba(a, b, np.concatenate([weight_w, weight_t]))
-        scale, t_X, basis, lever_std = _fit_scale_lever(
-            t_A,
-            R_X @ t_B[..., None],
-            lever_J,
-            weight_t / sigma_t**2,
-            independent_share * weight_t / sigma_t**2,
+    travel_ratio = tool_travel / camera_travel
+
+    def fit_with(lever_limit_m: float) -> _Fit:
+        return _alternate(
+            A,
+            B,
             prior,
+            independent_share,
             estimate_scale,
-            scale,
-            max_lever_std_m,
+            travel_ratio,
+            rot_floor,
+            translation_noise_floor_m,
+            lever_limit_m,
+            iterations,
         )
-        r_w = w_A - w_B @ R_X.T
-        r_t = t_A - scale * (t_B @ R_X.T) - lever_J @ t_X
-        sigma_w = _noise(r_w, weight_w, rot_floor)
-        sigma_t = _noise(r_t, weight_t, translation_noise_floor_m)
-        weight_w = _huber(np.linalg.norm(r_w, axis=1) / sigma_w)
-        weight_t = _huber(np.linalg.norm(r_t, axis=1) / sigma_t)
-        change = (
-            float(rotation_angle(previous[0].T @ R_X))
-            + abs(scale - previous[1]) / max(abs(scale), 1e-12)
-            + float(np.linalg.norm(t_X - previous[2]))
-        )
-        if change < 1e-10:
-            break
+
+    fit = fit_with(max_lever_std_m)
+    # An estimated lever that leaves the camera's translation almost no part (MIN_SCALE_SHARE)
+    lever_held_back = (
+        estimate_scale and fit.basis.shape[1] > 0 and fit.scale < MIN_SCALE_SHARE * travel_ratio
+    )
+    if lever_held_back:
+        fit = fit_with(0.0)
+    R_X, scale, t_X, basis, lever_std = fit.R_X, fit.scale, fit.t_X, fit.basis, fit.lever_std
+    sigma_w, sigma_t, weight_w, weight_t = fit.sigma_w, fit.sigma_t, fit.weight_w, fit.weight_t
     # Information about a small rotation d of X (R_X -> exp(d) R_X): sum w [c]_x^T [c]_x over
     # the camera vectors c mapped into the tool frame, each normalised by its noise.
     c = np.concatenate([w_B @ R_X.T / sigma_w, scale * (t_B @ R_X.T) / sigma_t])
@@ -239,6 +316,7 @@ def solve_hand_eye(
         rotation_std_deg=float(rotation_std_deg),
         lever_axes_estimated=int(basis.shape[1]),
         lever_std_m=lever_std,
+        lever_held_back=bool(lever_held_back),
     )
 
 
