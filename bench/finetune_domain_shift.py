@@ -36,11 +36,12 @@ import numpy as np
 
 from remote_core.evaluate import track_sequence
 from remote_core.geometry import make_pose, quat_to_rot, rotation_angle
+from remote_core.label_frame import LabelFrame
 from remote_core.motion_prior import MotionPrior
 from remote_core.sim import scenes
 from remote_core.sim.config import RenderOptions, SimConfig
 from remote_core.tracker_options import load_tracker
-from remote_core.train.finetune import LabelledSpan, prior_comparison
+from remote_core.train.finetune import LabelledSpan, constant_velocity, prior_comparison
 from remote_core.train.sources import InMemorySequence
 
 SHIFTED_NASAL = replace(
@@ -119,10 +120,17 @@ def score(
     checkpoint: str, labelled: LabelledSpan, X: np.ndarray, prior: MotionPrior, fusion: bool
 ) -> dict:
     """Track ``labelled`` (tool poses) with ``checkpoint`` (its tracker fused with its motion
-    prior, or the network alone), scored in camera poses tool @ X."""
-    cameras = LabelledSpan(labelled, 0, len(labelled), labelled.poses @ X, labelled.valid, "cam")
+    prior, or the network alone) on camera poses tool @ X, and score it in the labels' frame as
+    `remote evaluate` does (``LabelFrame.to_labels``), "constant velocity" chained in the camera
+    frame beside it and mapped the same way."""
+    frame = LabelFrame(X, "bench")
     loaded = load_tracker(checkpoint, fusion=fusion)
-    return prior_comparison(track_sequence(loaded.tracker, cameras), prior)
+    tracked = track_sequence(loaded.tracker, frame.camera_sequence(labelled))
+    cv = constant_velocity(tracked, prior).estimate
+    in_labels = frame.to_labels(
+        replace(tracked, prior_estimates={"constant_velocity": cv}), labelled
+    )
+    return prior_comparison(in_labels, prior, in_labels.prior_estimates["constant_velocity"])
 
 
 def main(argv: list[str] | None = None) -> int:

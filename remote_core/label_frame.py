@@ -81,23 +81,35 @@ class LabelFrame:
     def to_labels(self, trajectory: Trajectory, seq: Any) -> Trajectory:
         """``trajectory`` (tracked on ``camera_sequence(seq)``) in the labels' frame: ground
         truth = ``seq``'s labels at the scored frames, estimate as the module docstring says;
-        the relative estimates are conjugated by X (translations scaled) too."""
+        the priors' chains (``prior_estimates``, chained in the camera frame beside the
+        estimate, in the tracker's unit) are mapped the same way, and the relative estimates
+        are conjugated by X (translations scaled) too."""
         X = self.camera_to_tool
         X_inv = invert_pose(X)
         labels = label_poses(seq)[trajectory.indices]
-        estimate = np.empty_like(trajectory.estimate)
-        if len(estimate):
-            motion = invert_pose(trajectory.estimate[0]) @ trajectory.estimate
+
+        def chain_in_labels(camera_poses: Array) -> Array:
+            if not len(camera_poses):
+                return np.empty_like(camera_poses)
+            motion = invert_pose(camera_poses[0]) @ camera_poses
             motion[:, :3, 3] *= self.translation_scale
-            estimate = labels[0] @ X @ motion @ X_inv
-            estimate[0] = labels[0]
+            poses = labels[0] @ X @ motion @ X_inv
+            poses[0] = labels[0]
+            return poses
+
         relatives = []
         for a, b, rel in trajectory.relative_estimates:
             scaled = np.array(rel, dtype=np.float64)
             scaled[:3, 3] *= self.translation_scale
             relatives.append((a, b, X @ scaled @ X_inv))
         return replace(
-            trajectory, estimate=estimate, ground_truth=labels, relative_estimates=relatives
+            trajectory,
+            estimate=chain_in_labels(trajectory.estimate),
+            ground_truth=labels,
+            relative_estimates=relatives,
+            prior_estimates={
+                name: chain_in_labels(poses) for name, poses in trajectory.prior_estimates.items()
+            },
         )
 
     def to_json(self) -> dict[str, Any]:

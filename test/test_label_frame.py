@@ -8,6 +8,7 @@ X), and with a pure-rotation X (no lever) ATE and RTE too. What must not: ATE wi
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -111,6 +112,24 @@ def test_translation_scale_undoes_the_trackers_unit(camera) -> None:
     assert np.abs(unscaled.estimate[-1, :3, 3] - reference.estimate[-1, :3, 3]).max() > 1e-3
     relative = scaled.relative_estimates[0][2]
     np.testing.assert_allclose(relative, reference.relative_estimates[0][2], atol=1e-12)
+
+
+def test_the_priors_chains_are_mapped_with_the_estimate(camera) -> None:
+    seq = _labels(camera, X_LEVER)
+    tracked = _tracked(camera)
+    exact = camera[tracked.indices]  # a prior chained in the camera frame that happens to be exact
+    tracked = replace(tracked, prior_estimates={"constant_velocity": exact})
+    in_tool = LabelFrame(X_LEVER, "--camera-to-tool").to_labels(tracked, seq)
+    np.testing.assert_allclose(
+        in_tool.prior_estimates["constant_velocity"], seq.poses[tracked.indices], atol=1e-12
+    )
+    scaled = LabelFrame(X_LEVER, "c.yaml", 0.5, "c.yaml").to_labels(tracked, seq)
+    prior = scaled.prior_estimates["constant_velocity"]
+    np.testing.assert_array_equal(prior[0], seq.poses[0])
+    camera_motion = invert_pose(exact[0]) @ exact[-1]
+    camera_motion[:3, 3] *= 0.5  # the tracker's unit, as for the estimate
+    seen = invert_pose(X_LEVER) @ invert_pose(prior[0]) @ prior[-1] @ X_LEVER
+    np.testing.assert_allclose(seen, camera_motion, atol=1e-12)
 
 
 def test_identity_frame_leaves_the_trajectory_alone(camera) -> None:

@@ -63,8 +63,9 @@ tool's translation from the labels' own rotations: under a steady turn (I - R_A)
 near-constant vector, like a steady advance, so it explains the labels without the camera. The
 fit is then redone with the lever at its prior (``lever_held_back``). Measured figures are in
 docs/training.md ("Hand-eye lever guard"): where the tracker has no rotation signal the held fit
-turned X errors of 84 and 177 deg into 16 and 24; where its rotations are good it mostly fixes
-the scale and can cost a few degrees of X, which is why the share is 0.1 and not larger."""
+turned X errors of 84 and 177 deg into 16 and 24; where its rotations are good it lifts a scale
+near zero to a quarter of the truth and moves X by a few degrees either way (once 10 deg worse),
+which is why the share is 0.1 and not larger."""
 
 _CHI3_MEDIAN = 1.5382
 """Median of the norm of a 3-vector of unit normal components (sqrt of chi2(3)'s median)."""

@@ -173,13 +173,22 @@ def _means(trajectory: Trajectory) -> dict[str, float]:
     }
 
 
-def prior_comparison(trajectory: Trajectory, prior: MotionPrior) -> dict[str, Any]:
+def prior_comparison(
+    trajectory: Trajectory, prior: MotionPrior, constant_velocity_poses: ArrayLike | None = None
+) -> dict[str, Any]:
     """Means of ATE / RTE (metres) and ROT (degrees) of ``trajectory`` and of "no motion" and
-    "constant velocity" on the same frames, and the trajectory's ratio to each."""
+    "constant velocity" on the same frames, and the trajectory's ratio to each.
+    ``constant_velocity_poses`` [M, 4, 4]: that prior's poses when it was chained in another
+    frame and mapped to ``trajectory``'s (``LabelFrame.to_labels``); default: ``prior``
+    chained from the first ground-truth pose in ``trajectory``'s frame."""
     model = _means(trajectory)
+    if constant_velocity_poses is None:
+        cv = constant_velocity(trajectory, prior)
+    else:
+        cv = replace(trajectory, estimate=np.asarray(constant_velocity_poses, dtype=np.float64))
     references = {
         "no_motion": _means(held_still(trajectory)),
-        "constant_velocity": _means(constant_velocity(trajectory, prior)),
+        "constant_velocity": _means(cv),
     }
     ratios = {
         name: {key: model[key] / max(ref[key], 1e-12) for key in model}

@@ -1,0 +1,91 @@
+"""What the hand-eye's lever guard (``remote_core.handeye.solve.MIN_SCALE_SHARE``) changes in X.
+
+    python bench/handeye_lever_guard.py [--seeds 7101 7102 7103 7104 7105] [--motion-scale 0.3]
+        [--frames 320] [--workers 1]
+
+On bench/finetune_domain_shift.py's domain-shifted case (its texture and lighting family, labels
+in a marker's frame with X of 140 deg and a 15 cm lever, 0.1 mm tracker noise), the shipped file
+tracks each seed's sequence as `remote calibrate` does (``HAND_EYE_TRACKER_OPTIONS``: fixed
+stride, the network's own motion) and the same pairs are solved twice: with the guard off (the
+share at -inf) and on. Prints, per seed and per state, X's rotation and lever errors against the
+true X, the solver's rotation 1-sigma, the scale as a share of the travel ratio and whether the
+lever was held back. Both solves take no 1-sigma limit, so every seed prints a figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from remote_core.geometry import rotation_angle
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+SHIPPED = "remote_ros/data/remote_sim.pt"
+
+
+def solve_both(job: tuple[int, float, int]) -> list[str]:
+    """One line per guard state for (seed, motion scale, frames)."""
+    seed, motion_scale, frames = job
+    import torch
+    from finetune_domain_shift import SHIFTED_NASAL, marker_labels, render, true_camera_to_tool
+
+    import remote_core.handeye.solve as solve_module
+    from remote_core.calibrate import HAND_EYE_TRACKER_OPTIONS, hand_eye_pairs
+    from remote_core.data.tool_frame import label_poses
+    from remote_core.evaluate import track_sequence
+    from remote_core.sim import scenes
+    from remote_core.tracker_options import load_tracker
+
+    torch.set_num_threads(1)
+    scenes.PROFILES["nasal"] = SHIFTED_NASAL
+    X = true_camera_to_tool()
+    labelled = marker_labels(render(seed, frames, 160, motion_scale), X, 1)
+    tracker = load_tracker(SHIPPED, threads=1, precision="fp32", **HAND_EYE_TRACKER_OPTIONS).tracker
+    trajectory = track_sequence(tracker, labelled)
+    A, B, independent = hand_eye_pairs(trajectory, label_poses(labelled))
+    # The solver's travel ratio: over every pair with finite motions.
+    finite = np.isfinite(A).all(axis=(1, 2)) & np.isfinite(B).all(axis=(1, 2))
+    ratio = (
+        np.linalg.norm(A[finite, :3, 3], axis=1).sum()
+        / np.linalg.norm(B[finite, :3, 3], axis=1).sum()
+    )
+    lines = []
+    for state, share in (("off", -math.inf), ("on", solve_module.MIN_SCALE_SHARE)):
+        solve_module.MIN_SCALE_SHARE = share
+        cal = solve_module.solve_hand_eye(
+            A, B, independent=independent, max_rotation_std_deg=math.inf
+        )
+        error = np.linalg.inv(X) @ cal.camera_to_tool
+        lines.append(
+            f"seed {seed}, motion {motion_scale:g}, guard {state}: X "
+            f"{math.degrees(float(rotation_angle(error[:3, :3]))):.1f} deg and "
+            f"{np.linalg.norm(error[:3, 3]) * 1000:.0f} mm off (1-sigma "
+            f"{cal.rotation_std_deg:.1f} deg), scale {cal.translation_scale:.3f} = "
+            f"{cal.translation_scale / ratio:.3f} of the travel ratio, lever "
+            f"{'held back' if cal.lever_held_back else f'{cal.lever_axes_estimated} axes'}"
+        )
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[7101, 7102, 7103, 7104, 7105])
+    parser.add_argument("--motion-scale", type=float, default=0.3)
+    parser.add_argument("--frames", type=int, default=320)
+    parser.add_argument("--workers", type=int, default=1)
+    args = parser.parse_args(argv)
+    jobs = [(seed, args.motion_scale, args.frames) for seed in args.seeds]
+    with ProcessPoolExecutor(args.workers) as pool:
+        for lines in pool.map(solve_both, jobs):
+            print("\n".join(lines), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
