@@ -9,7 +9,8 @@ tracks each seed's sequence as `remote calibrate` does (``HAND_EYE_TRACKER_OPTIO
 stride, the network's own motion) and the same pairs are solved twice: with the guard off (the
 share at -inf) and on. Prints, per seed and per state, X's rotation and lever errors against the
 true X, the solver's rotation 1-sigma, the scale as a share of the travel ratio and whether the
-lever was held back. Both solves take no 1-sigma limit, so every seed prints a figure.
+lever was held back; and, per seed, the network's mean forward (camera z) motion per pair
+against the true one. Both solves take no 1-sigma limit, so every seed prints a figure.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from remote_core.geometry import rotation_angle
+from remote_core.geometry import relative_pose, rotation_angle
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -55,7 +56,15 @@ def solve_both(job: tuple[int, float, int]) -> list[str]:
         np.linalg.norm(A[finite, :3, 3], axis=1).sum()
         / np.linalg.norm(B[finite, :3, 3], axis=1).sum()
     )
-    lines = []
+    pairs = np.array([(a, b) for a, b, _ in trajectory.relative_estimates])
+    camera = label_poses(labelled) @ X
+    true_z = relative_pose(camera[pairs[:, 0]], camera[pairs[:, 1]])[:, 2, 3]
+    seen_z = np.array([rel[2, 3] for _, _, rel in trajectory.relative_estimates])
+    lines = [
+        f"seed {seed}, motion {motion_scale:g}: the network's forward motion per pair "
+        f"{seen_z.mean() * 1e3:.3f} mm against the true {true_z.mean() * 1e3:.3f} mm "
+        f"({seen_z.mean() / true_z.mean():.2f}x, {len(pairs)} pairs)"
+    ]
     for state, share in (("off", -math.inf), ("on", solve_module.MIN_SCALE_SHARE)):
         solve_module.MIN_SCALE_SHARE = share
         cal = solve_module.solve_hand_eye(
