@@ -12,7 +12,9 @@ nothing, so the parameter file's value (or the node's default) holds. With ``aut
 the node waits unconfigured for ``ros2 lifecycle set <node> configure`` then ``activate``.
 
 A node that exits with an error (a missing checkpoint, a bad parameter) ends the launch with a
-non-zero exit status, unless ``respawn:=true`` starts it again after ``respawn_delay`` seconds.
+non-zero exit status, unless ``respawn:=true`` starts it again after ``respawn_delay`` seconds,
+at most ``respawn_max_retries`` times (default 3; -1: no limit), so that a node that cannot
+start does not restart forever.
 `launch` returns non-zero only for an error raised in the launch itself (a Shutdown event ends
 it with 0), so the exit handler raises one that names the node and its exit code.
 ``use_rviz:=true`` also starts rviz2 with config/tracker.rviz (rviz2 must be installed).
@@ -52,6 +54,11 @@ ARGUMENTS = (
     ("log_level", "info", "log level of the node: debug, info, warn, error, fatal"),
     ("respawn", "false", "start the node again when it exits"),
     ("respawn_delay", "2.0", "seconds to wait before a respawn"),
+    (
+        "respawn_max_retries",
+        "3",
+        "respawns before the launch gives up on a node that keeps exiting (-1: no limit)",
+    ),
     ("use_rviz", "false", "also start rviz2 with config/tracker.rviz (rviz2 must be installed)"),
 )
 TRUE_WORDS = ("true", "1", "yes", "on")
@@ -88,6 +95,15 @@ def _tracker(context) -> list:
     if respawn_delay < 0.0:
         raise ValueError(f"launch argument respawn_delay:={respawn_delay} is negative")
     respawn = _flag("respawn", value["respawn"])
+    try:
+        max_retries = int(value["respawn_max_retries"])
+    except ValueError:
+        max_retries = -2
+    if max_retries < -1:
+        raise ValueError(
+            f"launch argument respawn_max_retries:={value['respawn_max_retries']!r} is not a "
+            "whole number >= -1"
+        )
     overrides = {
         "autostart": _flag("autostart", value["autostart"]),
         "use_sim_time": _flag("use_sim_time", value["use_sim_time"]),
@@ -112,14 +128,20 @@ def _tracker(context) -> list:
         ros_arguments=["--log-level", value["log_level"]],
         respawn=respawn,
         respawn_delay=respawn_delay,
+        respawn_max_retries=max_retries,
     )
+    exits = 0
 
     def on_exit(event, exit_context) -> None:
-        if event.returncode == 0 or respawn or exit_context.is_shutdown:
+        nonlocal exits
+        exits += 1
+        respawned = respawn and (max_retries < 0 or exits <= max_retries)
+        if event.returncode == 0 or respawned or exit_context.is_shutdown:
             return
+        after = f" after {exits - 1} respawn(s)" if respawn else ""
         raise RuntimeError(
-            f"{NODE_NAME} (tracker_node) exited with code {event.returncode}: its error is "
-            "above; the launch ends"
+            f"{NODE_NAME} (tracker_node) exited with code {event.returncode}{after}: its error "
+            "is above; the launch ends"
         )
 
     return [tracker, RegisterEventHandler(OnProcessExit(target_action=tracker, on_exit=on_exit))]

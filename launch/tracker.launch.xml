@@ -20,6 +20,7 @@
   <arg name="log_level" default="info" description="log level of the node: debug, info, warn, error, fatal"/>
   <arg name="respawn" default="false" description="start the node again when it exits"/>
   <arg name="respawn_delay" default="2.0" description="seconds to wait before a respawn"/>
+  <arg name="respawn_max_retries" default="3" description="respawns before the launch gives up on a node that keeps exiting (-1: no limit)"/>
   <arg name="use_rviz" default="false" description="also start rviz2 with config/tracker.rviz (rviz2 must be installed)"/>
   <include file="$(find-pkg-share remote_ros)/launch/tracker.launch.py">
     <arg name="params_file" value="$(var params_file)"/>
@@ -34,6 +35,7 @@
     <arg name="log_level" value="$(var log_level)"/>
     <arg name="respawn" value="$(var respawn)"/>
     <arg name="respawn_delay" value="$(var respawn_delay)"/>
+    <arg name="respawn_max_retries" value="$(var respawn_max_retries)"/>
     <arg name="use_rviz" value="$(var use_rviz)"/>
   </include>
 </launch>

@@ -33,6 +33,7 @@ EXPECTED_ARGUMENTS = {
     "log_level",
     "respawn",
     "respawn_delay",
+    "respawn_max_retries",
     "use_rviz",
     "image",
     "camera_info",

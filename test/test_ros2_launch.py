@@ -180,3 +180,30 @@ def test_a_bad_checkpoint_is_reported_and_ends_the_launch_non_zero(
     assert run.returncode != 0, output
     assert f"tracker_node: error: {checkpoint}" in output  # the node names the bad input
     assert "remote_tracker (tracker_node) exited with code 1" in output  # the launch reports it
+
+
+@pytest.mark.parametrize("launch_file", LAUNCH_FILES)
+def test_a_node_that_cannot_start_is_respawned_a_bounded_number_of_times(
+    ros2_tools: Path, tmp_path: Path, launch_file: str
+) -> None:
+    missing = tmp_path / "no_such_checkpoint.pt"
+    run = subprocess.run(
+        ros2_command(
+            ros2_tools,
+            "launch",
+            "remote_ros",
+            launch_file,
+            f"checkpoint:={missing}",
+            "respawn:=true",
+            "respawn_delay:=0.1",
+            "respawn_max_retries:=2",
+        ),
+        capture_output=True,
+        text=True,
+        timeout=240,
+        cwd=ROOT,
+    )
+    output = run.stdout + run.stderr
+    assert run.returncode != 0, output
+    assert output.count(f"tracker_node: error: {missing}") == 3, output  # the first start and 2
+    assert "remote_tracker (tracker_node) exited with code 1 after 2 respawn(s)" in output
