@@ -116,6 +116,19 @@ def marker_labels(seq: InMemorySequence, X: np.ndarray, seed: int) -> LabelledSp
     return LabelledSpan(seq, 0, len(seq), tool, seq.valid, seq.name)
 
 
+def shifted_labelled_in_worker(
+    seed: int, frames: int, motion_scale: float, label_seed: int
+) -> LabelledSpan:
+    """For a bench worker process: one torch thread, the nasal scene profile replaced by the
+    shifted family in this process, and sequence ``seed`` (160 x 160) with marker-frame labels
+    (X = ``true_camera_to_tool()``, tracker noise drawn from ``label_seed``)."""
+    import torch
+
+    torch.set_num_threads(1)
+    scenes.PROFILES["nasal"] = SHIFTED_NASAL
+    return marker_labels(render(seed, frames, 160, motion_scale), true_camera_to_tool(), label_seed)
+
+
 def score(
     checkpoint: str, labelled: LabelledSpan, X: np.ndarray, prior: MotionPrior, fusion: bool
 ) -> dict:

@@ -33,46 +33,60 @@ SHIPPED = "remote_ros/data/remote_sim.pt"
 def solve_both(job: tuple[int, float, int]) -> list[str]:
     """One line per guard state for (seed, motion scale, frames)."""
     seed, motion_scale, frames = job
-    import torch
-    from finetune_domain_shift import SHIFTED_NASAL, marker_labels, render, true_camera_to_tool
+    from finetune_domain_shift import shifted_labelled_in_worker, true_camera_to_tool
 
-    import remote_core.handeye.solve as solve_module
     from remote_core.calibrate import HAND_EYE_TRACKER_OPTIONS, hand_eye_pairs
     from remote_core.data.tool_frame import label_poses
     from remote_core.evaluate import track_sequence
-    from remote_core.sim import scenes
     from remote_core.tracker_options import load_tracker
 
-    torch.set_num_threads(1)
-    scenes.PROFILES["nasal"] = SHIFTED_NASAL
+    labelled = shifted_labelled_in_worker(seed, frames, motion_scale, 1)
     X = true_camera_to_tool()
-    labelled = marker_labels(render(seed, frames, 160, motion_scale), X, 1)
     tracker = load_tracker(SHIPPED, threads=1, precision="fp32", **HAND_EYE_TRACKER_OPTIONS).tracker
     trajectory = track_sequence(tracker, labelled)
     A, B, independent = hand_eye_pairs(trajectory, label_poses(labelled))
-    # The solver's travel ratio: over every pair with finite motions.
-    finite = np.isfinite(A).all(axis=(1, 2)) & np.isfinite(B).all(axis=(1, 2))
-    ratio = (
-        np.linalg.norm(A[finite, :3, 3], axis=1).sum()
-        / np.linalg.norm(B[finite, :3, 3], axis=1).sum()
-    )
     pairs = np.array([(a, b) for a, b, _ in trajectory.relative_estimates])
     camera = label_poses(labelled) @ X
     true_z = relative_pose(camera[pairs[:, 0]], camera[pairs[:, 1]])[:, 2, 3]
     seen_z = np.array([rel[2, 3] for _, _, rel in trajectory.relative_estimates])
-    lines = [
-        f"seed {seed}, motion {motion_scale:g}: the network's forward motion per pair "
-        f"{seen_z.mean() * 1e3:.3f} mm against the true {true_z.mean() * 1e3:.3f} mm "
-        f"({seen_z.mean() / true_z.mean():.2f}x, {len(pairs)} pairs)"
+    label = f"seed {seed}, motion {motion_scale:g}"
+    return [
+        f"{label}: the network's forward motion per pair {seen_z.mean() * 1e3:.3f} mm against "
+        f"the true {true_z.mean() * 1e3:.3f} mm ({seen_z.mean() / true_z.mean():.2f}x, "
+        f"{len(pairs)} pairs)",
+        *guard_lines(label, A, B, independent, X),
     ]
-    for state, share in (("off", -math.inf), ("on", solve_module.MIN_SCALE_SHARE)):
+
+
+def travel_ratio(A: np.ndarray, B: np.ndarray) -> float:
+    """The solver's travel ratio: the tool's summed translation over the camera's, over every
+    pair with finite motions."""
+    finite = np.isfinite(A).all(axis=(1, 2)) & np.isfinite(B).all(axis=(1, 2))
+    tool = np.linalg.norm(A[finite, :3, 3], axis=1).sum()
+    return float(tool / np.linalg.norm(B[finite, :3, 3], axis=1).sum())
+
+
+def guard_lines(
+    label: str, A: np.ndarray, B: np.ndarray, independent: np.ndarray, X: np.ndarray
+) -> list[str]:
+    """The pairs (A, B, independent) solved with the guard off and on, a line each against the
+    true ``X``."""
+    import remote_core.handeye.solve as solve_module
+
+    ratio = travel_ratio(A, B)
+    guard = solve_module.MIN_SCALE_SHARE
+    lines = []
+    for state, share in (("off", -math.inf), ("on", guard)):
         solve_module.MIN_SCALE_SHARE = share
-        cal = solve_module.solve_hand_eye(
-            A, B, independent=independent, max_rotation_std_deg=math.inf
-        )
+        try:
+            cal = solve_module.solve_hand_eye(
+                A, B, independent=independent, max_rotation_std_deg=math.inf
+            )
+        finally:
+            solve_module.MIN_SCALE_SHARE = guard
         error = np.linalg.inv(X) @ cal.camera_to_tool
         lines.append(
-            f"seed {seed}, motion {motion_scale:g}, guard {state}: X "
+            f"{label}, guard {state}: X "
             f"{math.degrees(float(rotation_angle(error[:3, :3]))):.1f} deg and "
             f"{np.linalg.norm(error[:3, 3]) * 1000:.0f} mm off (1-sigma "
             f"{cal.rotation_std_deg:.1f} deg), scale {cal.translation_scale:.3f} = "
@@ -82,13 +96,38 @@ def solve_both(job: tuple[int, float, int]) -> list[str]:
     return lines
 
 
+def steady_turn_lines(seed: int) -> list[str]:
+    """test/test_handeye.py's synthetic steady turn (good rotations, translations the advance
+    plus noise twice its size, true scale 1) solved both ways; its true share is 1 / ratio."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))
+    from test_handeye import X_TRUE, _steady_turn_pairs
+
+    A, B, independent = _steady_turn_pairs(seed)
+    finite_ratio = (
+        np.linalg.norm(A[:, :3, 3], axis=1).sum() / np.linalg.norm(B[:, :3, 3], axis=1).sum()
+    )
+    label = f"steady turn seed {seed} (true share {1.0 / finite_ratio:.2f})"
+    return guard_lines(label, A, B, independent, X_TRUE)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[7101, 7102, 7103, 7104, 7105])
     parser.add_argument("--motion-scale", type=float, default=0.3)
     parser.add_argument("--frames", type=int, default=320)
     parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument(
+        "--steady-turn-seeds",
+        type=int,
+        nargs="+",
+        metavar="SEED",
+        help="instead, solve test/test_handeye.py's synthetic steady turn for these seeds",
+    )
     args = parser.parse_args(argv)
+    if args.steady_turn_seeds:
+        for seed in args.steady_turn_seeds:
+            print("\n".join(steady_turn_lines(seed)), flush=True)
+        return 0
     jobs = [(seed, args.motion_scale, args.frames) for seed in args.seeds]
     with ProcessPoolExecutor(args.workers) as pool:
         for lines in pool.map(solve_both, jobs):

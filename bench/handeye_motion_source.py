@@ -32,17 +32,13 @@ def x_error(job: tuple[float, bool, bool, int, int]) -> tuple[float, float, floa
     """(rotation error deg, lever error mm, claimed rotation 1-sigma deg, translation scale) of
     the hand-eye X for (motion scale, fusion, keyframe rule, frames, seed)."""
     motion_scale, fusion, rule, frames, seed = job
-    import torch
-    from finetune_domain_shift import SHIFTED_NASAL, marker_labels, render, true_camera_to_tool
+    from finetune_domain_shift import shifted_labelled_in_worker, true_camera_to_tool
 
-    from remote_core.sim import scenes
     from remote_core.tracker_options import load_tracker
     from remote_core.train.finetune import calibrate_camera_to_tool
 
-    torch.set_num_threads(1)
-    scenes.PROFILES["nasal"] = SHIFTED_NASAL
+    labelled = shifted_labelled_in_worker(seed, frames, motion_scale, 1)
     X = true_camera_to_tool()
-    labelled = marker_labels(render(seed, frames, 160, motion_scale), X, 1)
     options = {"keyframe_motion_px": None if rule else 0.0}
     loaded = load_tracker(SHIPPED, fusion=fusion, threads=1, precision="fp32", **options)
     calibration = calibrate_camera_to_tool(loaded.tracker, labelled, f"tracker:{SHIPPED}")

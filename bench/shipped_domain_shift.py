@@ -9,8 +9,10 @@ new user runs it (its defaults: the chain fused with its prior and the keyframe 
 network alone beside it) and is scored in the labels' frame (``LabelFrame.to_labels``, as
 `remote evaluate` writes estimate.tum and ground_truth.tum) two ways: with X's rotation and no
 lever (what a camera-to-label rotation fitted on another sequence gives, the issue's check) and
-with the true X. Prints ATE / RTE / ROT as ratios to "no motion" and to the tracker's online
-constant-velocity prior, one line per seed, chain and X (one torch thread per worker).
+with the true X. Prints ATE / RTE / ROT as ratios to the better prior per figure
+(``ratio_to_best_prior`` of `remote evaluate`: the shipped file has no training motion prior,
+so the priors are "no motion" and the tracker's online constant velocity), then to each, one
+line per seed, chain and X (one torch thread per worker).
 """
 
 from __future__ import annotations
@@ -35,19 +37,15 @@ def _ratios(model: dict, prior: dict) -> str:
 def score_seed(job: tuple[int, float, int]) -> list[str]:
     """One line per (chain, X) for (seed, motion scale, frames)."""
     seed, motion_scale, frames = job
-    import torch
-    from finetune_domain_shift import SHIFTED_NASAL, marker_labels, render, true_camera_to_tool
+    from finetune_domain_shift import shifted_labelled_in_worker, true_camera_to_tool
 
     from remote_core.evaluate import prior_report, track_sequence
     from remote_core.geometry import make_pose
     from remote_core.label_frame import LabelFrame
-    from remote_core.sim import scenes
     from remote_core.tracker_options import load_tracker
 
-    torch.set_num_threads(1)
-    scenes.PROFILES["nasal"] = SHIFTED_NASAL
+    labelled = shifted_labelled_in_worker(seed, frames, motion_scale, 2)
     X = true_camera_to_tool()
-    labelled = marker_labels(render(seed, frames, 160, motion_scale), X, 2)
     lines = []
     for fusion in (True, False):
         for x_name, camera_to_tool in (
@@ -61,9 +59,11 @@ def score_seed(job: tuple[int, float, int]) -> list[str]:
             report = prior_report(trajectory, seq)
             model = trajectory.metrics()
             priors = report["priors"]
+            best = " / ".join(f"{report['ratio_to_best_prior'][key]:.2f}" for key in SCORED)
             lines.append(
                 f"seed {seed}, motion {motion_scale:g}, {'fused' if fusion else 'network alone'}, "
-                f"{x_name}: x no motion {_ratios(model, priors['no_motion'])}, x online constant "
+                f"{x_name}: x the better prior {best}; x no motion "
+                f"{_ratios(model, priors['no_motion'])}, x online constant "
                 f"velocity {_ratios(model, priors['online_constant_velocity'])} "
                 f"({len(trajectory.indices)} frames)"
             )

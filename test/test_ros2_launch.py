@@ -156,27 +156,30 @@ def test_launch_under_a_namespace_with_a_users_file_then_lifecycle_set(
     assert launch.wait(timeout=60) == 0, log.read_text()
 
 
+def launch_to_the_end(
+    tools: Path, launch_file: str, *arguments: str
+) -> tuple[subprocess.CompletedProcess, str]:
+    """``ros2 launch remote_ros LAUNCH_FILE ARGUMENTS`` run until it ends by itself (at most
+    240 s): the finished process and its stdout and stderr together."""
+    run = subprocess.run(
+        ros2_command(tools, "launch", "remote_ros", launch_file, *arguments),
+        capture_output=True,
+        text=True,
+        timeout=240,
+        cwd=ROOT,
+    )
+    return run, run.stdout + run.stderr
+
+
 @pytest.mark.parametrize("launch_file", LAUNCH_FILES)
 def test_a_bad_checkpoint_is_reported_and_ends_the_launch_non_zero(
     ros2_tools: Path, tmp_path: Path, launch_file: str
 ) -> None:
     checkpoint = tmp_path / "not_a_checkpoint.pt"
     checkpoint.write_bytes(b"these bytes are no torch checkpoint")
-    run = subprocess.run(
-        ros2_command(
-            ros2_tools,
-            "launch",
-            "remote_ros",
-            launch_file,
-            "namespace:=endoscope",
-            f"checkpoint:={checkpoint}",
-        ),
-        capture_output=True,
-        text=True,
-        timeout=180,
-        cwd=ROOT,
+    run, output = launch_to_the_end(
+        ros2_tools, launch_file, "namespace:=endoscope", f"checkpoint:={checkpoint}"
     )
-    output = run.stdout + run.stderr
     assert run.returncode != 0, output
     assert f"tracker_node: error: {checkpoint}" in output  # the node names the bad input
     assert "remote_tracker (tracker_node) exited with code 1" in output  # the launch reports it
@@ -187,23 +190,14 @@ def test_a_node_that_cannot_start_is_respawned_a_bounded_number_of_times(
     ros2_tools: Path, tmp_path: Path, launch_file: str
 ) -> None:
     missing = tmp_path / "no_such_checkpoint.pt"
-    run = subprocess.run(
-        ros2_command(
-            ros2_tools,
-            "launch",
-            "remote_ros",
-            launch_file,
-            f"checkpoint:={missing}",
-            "respawn:=true",
-            "respawn_delay:=0.1",
-            "respawn_max_retries:=2",
-        ),
-        capture_output=True,
-        text=True,
-        timeout=240,
-        cwd=ROOT,
+    run, output = launch_to_the_end(
+        ros2_tools,
+        launch_file,
+        f"checkpoint:={missing}",
+        "respawn:=true",
+        "respawn_delay:=0.1",
+        "respawn_max_retries:=2",
     )
-    output = run.stdout + run.stderr
     assert run.returncode != 0, output
     assert output.count(f"tracker_node: error: {missing}") == 3, output  # the first start and 2
     assert "remote_tracker (tracker_node) exited with code 1 after 2 respawn(s)" in output
